@@ -1,0 +1,1 @@
+"""The ``quadlink`` command line: one module per subcommand (see ``quadlink.cli.main``)."""
