@@ -102,3 +102,32 @@ class GpsSample:
     epv_m: float = 1.5
     satellites: int = 12
     truth_pos_ned_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True, slots=True)
+class TruthBatch:
+    """Truth of an open-loop run recorded at ``record_hz`` (the batch path: no Python object per step).
+
+    Arrays have one row per record time: ``time_s`` (N,), ``state`` (N, 12), ``quat_wxyz`` (N, 4),
+    ``vel_ned_m_s`` (N, 3), ``accel_ned_m_s2`` (N, 3), ``specific_force_frd_m_s2`` (N, 3),
+    ``motor_thrust_n`` (N, n_rotors), ``wind_ned_m_s`` (N, 3), ``on_ground`` (N,) bool.
+    """
+
+    time_s: np.ndarray
+    state: np.ndarray
+    quat_wxyz: np.ndarray
+    vel_ned_m_s: np.ndarray
+    accel_ned_m_s2: np.ndarray
+    specific_force_frd_m_s2: np.ndarray
+    motor_thrust_n: np.ndarray
+    wind_ned_m_s: np.ndarray
+    on_ground: np.ndarray
+
+    def at(self, i: int) -> TruthState:
+        """Row ``i`` as a TruthState."""
+        return TruthState(
+            time_s=float(self.time_s[i]), state=self.state[i], quat_wxyz=self.quat_wxyz[i],
+            vel_ned_m_s=self.vel_ned_m_s[i], accel_ned_m_s2=self.accel_ned_m_s2[i],
+            specific_force_frd_m_s2=self.specific_force_frd_m_s2[i], motor_thrust_n=self.motor_thrust_n[i],
+            wind_ned_m_s=self.wind_ned_m_s[i], on_ground=bool(self.on_ground[i]),
+        )
