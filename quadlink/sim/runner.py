@@ -1,0 +1,306 @@
+"""The closed loop in process (``quadlink sim``), flying the plant from noisy sensors.
+
+One clock, the plant's simulated time. Each iteration steps the plant (compiled, many physics steps)
+to the next event — the earliest sensor sample or control tick — then feeds the sensor samples to the
+estimator (IMU -> predict, others -> correct, Beard Algorithm 2) and, on a control tick, runs
+controller -> mixer -> motor-model inverse and sets the ESC command. The stages are the same objects
+that ``quadlink offboard`` wires to MAVLink and ``quadlink replay`` feeds from a log.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from quadlink.control import Mixer, MotorInverse, make_controller
+from quadlink.estimation import make_estimator
+from quadlink.samples import ImuSample, MotorThrusts, Setpoint, StateEstimate, Wrench
+from quadlink.sim.scenarios import Scenario
+from sitl.airframe import Airframe
+from sitl.environment import Wind
+from sitl.plant import Plant
+from sitl.samples import EscCommand
+from sitl.sensors import SensorSuite
+
+RAD2DEG = 180.0 / math.pi
+
+
+@dataclass
+class SimResult:
+    """Time series at the control rate and the scenario's metrics."""
+
+    metrics: dict[str, Any]
+    series: dict[str, np.ndarray]
+    events: list[dict] = field(default_factory=list)
+
+
+class ClosedLoop:
+    """Plant + sensors + estimator + controller + mixer + inverse, stepped on one simulated clock.
+
+    ``airframe`` is what the controller and estimator believe; the plant flies
+    ``airframe.with_mass(m * scenario.mass_factor)`` (the mass-mismatch scenario).
+    ``logger`` (optional) receives every stage's samples: ``logger.log_sample(topic, sample, t_s)``.
+    """
+
+    def __init__(
+        self,
+        airframe: Airframe,
+        scenario: Scenario,
+        *,
+        controller: str = "lqr",
+        estimator: str = "ekf",
+        seed: int = 0,
+        physics_hz: float = 1000.0,
+        control_hz: float = 250.0,
+        logger: Any | None = None,
+        truth_log_hz: float = 100.0,
+    ) -> None:
+        self.airframe = airframe
+        self.scenario = scenario
+        self.controller_name = controller
+        self.estimator_name = estimator
+        self.seed = seed
+        self.physics_hz = physics_hz
+        self.control_hz = control_hz
+        self.logger = logger
+        self.truth_log_hz = truth_log_hz
+        self.true_airframe = airframe.with_mass(airframe.mass_kg * scenario.mass_factor)
+        self.plant = Plant(self.true_airframe, physics_hz=physics_hz, seed=seed, wind=self._wind())
+        self.sensors = SensorSuite(self.true_airframe, seed=seed, overrides=scenario.sensor_faults or None)
+        self.estimator = make_estimator(estimator, airframe=airframe)
+        self.controller = make_controller(controller, airframe, rate_hz=control_hz)
+        self.mixer = Mixer(airframe)
+        self.inverse = MotorInverse(airframe)
+        self.idle_cmd_us = np.full(airframe.n_rotors, airframe.motor.pwm_min_us)
+
+    def _wind(self) -> Wind:
+        wind = Wind()
+        for start, duration, amp in self.scenario.gust_arrays():
+            wind.add_gust(start, duration, amp)
+        return wind
+
+    # ------------------------------------------------------------------------------------------ run
+    def run(self, duration_s: float | None = None, realtime: bool = False) -> SimResult:
+        """Fly the scenario for ``duration_s`` simulated seconds; ``realtime`` paces to the wall clock."""
+        duration_s = float(duration_s if duration_s is not None else self.scenario.default_duration_s)
+        sc = self.scenario
+        plant, sensors, est, ctrl = self.plant, self.sensors, self.estimator, self.controller
+        mixer, inverse, logger = self.mixer, self.inverse, self.logger
+        dt_ctrl = 1.0 / self.control_hz
+        n_ticks = int(math.floor(duration_s * self.control_hz + 1e-9))
+        rec = _Recorder(n_ticks, self.airframe.n_rotors)
+        cmd_us = self.idle_cmd_us.copy()
+        plant.set_command(cmd_us)
+        armed = False
+        tick = 0
+        next_ctrl = 0.0
+        truth_every = max(1, int(round(self.control_hz / self.truth_log_hz)))
+        latest: StateEstimate | None = None
+        wall0 = time.perf_counter()
+        while tick < n_ticks:
+            t_next = min(sensors.next_time_s, next_ctrl)
+            plant.advance_to(t_next)
+            if realtime:
+                lag = plant.time_s - (time.perf_counter() - wall0)
+                if lag > 0:
+                    time.sleep(lag)
+            truth = None
+            if sensors.next_time_s <= plant.time_s + 1e-9:
+                truth = plant.truth()
+                for s in sensors.poll(truth):
+                    if isinstance(s, ImuSample):
+                        est.predict(s)
+                    else:
+                        est.update(s)
+                    if logger is not None:
+                        logger.log_sample(_sensor_topic(s), s, s.time_s)
+            if next_ctrl <= plant.time_s + 1e-9:
+                t = plant.time_s
+                if truth is None:
+                    truth = plant.truth()
+                latest = est.estimate()
+                sp = sc.setpoint(t)
+                if not armed and t >= sc.arm_time_s and latest.healthy:
+                    armed = True
+                    ctrl.reset()
+                if armed:
+                    w = ctrl.update(latest, sp)
+                    thrusts = mixer.allocate(w)
+                    cmd = inverse.command(thrusts)
+                    cmd_us = cmd.cmd_us
+                else:
+                    w = Wrench(t, 0.0, np.zeros(3))
+                    thrusts = MotorThrusts(t, np.zeros(self.airframe.n_rotors), False)
+                    cmd = EscCommand(t, self.idle_cmd_us)
+                    cmd_us = self.idle_cmd_us
+                plant.set_command(cmd_us)
+                rec.add(tick, t, truth, latest, sp, thrusts, cmd_us, armed)
+                if logger is not None:
+                    if tick % truth_every == 0:
+                        logger.log_sample("/truth/state", truth, t)
+                    logger.log_sample("/estimate/state", latest, t)
+                    logger.log_sample("/control/setpoint", sp, t)
+                    if armed:
+                        logger.log_sample("/control/wrench", w, t)
+                        logger.log_sample("/motors/thrust", thrusts, t)
+                    logger.log_sample("/motors/command", cmd, t)
+                tick += 1
+                next_ctrl = tick * dt_ctrl
+                if plant.crashed:
+                    rec.truncate(tick)
+                    break
+        wall = time.perf_counter() - wall0
+        if logger is not None:
+            for ev in plant.events:
+                logger.log_event(ev)
+        series = rec.series()
+        metrics = compute_metrics(series, sc, self.airframe, plant)
+        metrics.update(
+            scenario=sc.name,
+            controller=self.controller_name,
+            estimator=self.estimator_name,
+            seed=self.seed,
+            duration_s=float(series["time_s"][-1] + dt_ctrl) if len(series["time_s"]) else 0.0,
+            realtime_factor=float(plant.time_s / wall) if wall > 0 else None,
+        )
+        return SimResult(metrics=metrics, series=series, events=list(plant.events))
+
+
+def _sensor_topic(sample: Any) -> str:
+    return _TOPICS.get(type(sample).__name__, "/sensors/other")
+
+
+_TOPICS = {
+    "ImuSample": "/sensors/imu",
+    "RangeSample": "/sensors/range",
+    "BaroSample": "/sensors/baro",
+    "MagSample": "/sensors/mag",
+    "GpsSample": "/sensors/gps",
+}
+
+
+class _Recorder:
+    """Preallocated time series at the control rate."""
+
+    def __init__(self, n: int, n_rotors: int) -> None:
+        self.n = n
+        self.time_s = np.zeros(n)
+        self.truth = np.zeros((n, 12))
+        self.est_euler = np.zeros((n, 3))
+        self.est_pd = np.zeros(n)
+        self.est_vd = np.zeros(n)
+        self.sp = np.zeros((n, 4))  # pd, roll, pitch, yaw
+        self.thrust_n = np.zeros((n, n_rotors))
+        self.cmd_us = np.zeros((n, n_rotors))
+        self.saturated = np.zeros(n, dtype=bool)
+        self.armed = np.zeros(n, dtype=bool)
+        self.nis_range = np.full(n, np.nan)
+        self.nis_accel = np.full(n, np.nan)
+
+    def add(self, i, t, truth, est: StateEstimate, sp: Setpoint, thr: MotorThrusts, cmd_us, armed):
+        self.time_s[i] = t
+        self.truth[i] = truth.state
+        self.est_euler[i] = est.euler_rad
+        self.est_pd[i] = est.pd_m
+        self.est_vd[i] = est.vd_m_s
+        self.sp[i] = (sp.pd_m, sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
+        self.thrust_n[i] = thr.thrust_n
+        self.cmd_us[i] = cmd_us
+        self.saturated[i] = thr.saturated
+        self.armed[i] = armed
+        self.nis_range[i] = est.nis.get("range", np.nan)
+        self.nis_accel[i] = est.nis.get("accel", np.nan)
+
+    def truncate(self, n: int) -> None:
+        self.n = n
+
+    def series(self) -> dict[str, np.ndarray]:
+        n = self.n
+        return {
+            "time_s": self.time_s[:n],
+            "truth_state": self.truth[:n],
+            "est_euler_rad": self.est_euler[:n],
+            "est_pd_m": self.est_pd[:n],
+            "est_vd_m_s": self.est_vd[:n],
+            "setpoint": self.sp[:n],
+            "thrust_n": self.thrust_n[:n],
+            "cmd_us": self.cmd_us[:n],
+            "saturated": self.saturated[:n],
+            "armed": self.armed[:n],
+            "nis_range": self.nis_range[:n],
+            "nis_accel": self.nis_accel[:n],
+        }
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def step_response(t: np.ndarray, y: np.ndarray, t0: float, t1: float, y0: float, y1: float,
+                  band: float = 0.02) -> tuple[float | None, float]:
+    """Settling time (to ±band of the step) and overshoot [%] of ``y`` for a step y0 -> y1 at t0 (until t1)."""
+    m = (t >= t0) & (t < t1)
+    if not np.any(m):
+        return None, float("nan")
+    tt, yy = t[m] - t0, (y[m] - y0) / (y1 - y0)
+    overshoot = max(0.0, float(np.max(yy) - 1.0) * 100.0)
+    outside = np.nonzero(np.abs(yy - 1.0) > band)[0]
+    if len(outside) == 0:
+        return 0.0, overshoot
+    last = outside[-1]
+    if last == len(yy) - 1:
+        return None, overshoot
+    return float(tt[last + 1]), overshoot
+
+
+def compute_metrics(series: dict[str, np.ndarray], sc: Scenario, airframe: Airframe, plant: Plant) -> dict:
+    """The ``--json`` metrics of issue #3 from the recorded series."""
+    t = series["time_s"]
+    x = series["truth_state"]
+    sp = series["setpoint"]
+    crashed = bool(plant.crashed)
+    out: dict[str, Any] = {"crashed": crashed}
+    if len(t) == 0:
+        return out
+    airborne = t >= sc.airborne_from_s
+    h_err = (-x[:, 2]) - (-sp[:, 0])
+    if np.any(airborne):
+        out["altitude_rms_error_m"] = float(np.sqrt(np.mean(h_err[airborne] ** 2)))
+        last = t >= t[-1] - 1.0
+        out["altitude_final_error_m"] = float(abs(np.mean(h_err[last])))
+    else:
+        out["altitude_rms_error_m"] = None
+        out["altitude_final_error_m"] = None
+    out["tilt_max_deg"] = float(np.max(np.degrees(np.arccos(np.clip(np.cos(x[:, 6]) * np.cos(x[:, 7]), -1, 1)))))
+    flying = t >= sc.arm_time_s
+    e = series["est_euler_rad"]
+    err = _wrap(e[flying] - x[flying, 6:9])
+    rms = np.sqrt(np.mean(err**2, axis=0)) * RAD2DEG if np.any(flying) else np.full(3, np.nan)
+    out["attitude_estimate_rms_deg"] = {"roll": float(rms[0]), "pitch": float(rms[1]), "yaw": float(rms[2])}
+    out["altitude_estimate_rms_m"] = (
+        float(np.sqrt(np.mean((series["est_pd_m"][flying] - x[flying, 2]) ** 2))) if np.any(flying) else None
+    )
+    if sc.tilt_window_s is not None:
+        w = (t >= sc.tilt_window_s[0]) & (t < sc.tilt_window_s[1])
+        errw = _wrap(e[w] - x[w, 6:9]) * RAD2DEG
+        out["tilt_window_attitude_estimate_rms_deg"] = {
+            "roll": float(np.sqrt(np.mean(errw[:, 0] ** 2))),
+            "pitch": float(np.sqrt(np.mean(errw[:, 1] ** 2))),
+        }
+        out["tilt_window_ground_speed_m_s"] = float(np.mean(np.abs(x[w, 3])))
+    if sc.measure_roll_step is not None:
+        t0, t1, target = sc.measure_roll_step
+        settle, over = step_response(t, x[:, 6], t0, t1, 0.0, math.radians(target))
+        out["settling_time_s"] = settle
+        out["overshoot_pct"] = over
+    else:
+        out["settling_time_s"] = None
+        out["overshoot_pct"] = None
+    armed = series["armed"]
+    out["saturation_fraction"] = float(np.mean(series["saturated"][armed])) if np.any(armed) else 0.0
+    out["hard_landings"] = sum(1 for ev in plant.events if ev.get("type") == "hard_landing")
+    return out
