@@ -53,6 +53,7 @@ class ImuSample:
     temperature_c: float = 25.0
     truth_gyro_frd_rad_s: np.ndarray | None = None
     truth_accel_frd_m_s2: np.ndarray | None = None
+    truth_spike: bool = False  # an injected fault spike is in this sample (truth side: not for estimators)
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +67,7 @@ class RangeSample:
     min_range_m: float = 0.05
     max_range_m: float = 8.0
     truth_range_m: float = float("nan")
+    truth_outlier: bool = False  # range_m is an injected spurious value (truth side: not for estimators)
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,6 +104,7 @@ class GpsSample:
     epv_m: float = 1.5
     satellites: int = 12
     truth_pos_ned_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    truth_vel_ned_m_s: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)

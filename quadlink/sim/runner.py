@@ -21,7 +21,7 @@ from quadlink.estimation import make_estimator
 from quadlink.samples import ImuSample, MotorThrusts, Setpoint, StateEstimate, Wrench
 from quadlink.sim.scenarios import Scenario
 from sitl.airframe import Airframe
-from sitl.environment import Wind
+from sitl.environment import Gust, Wind
 from sitl.plant import Plant
 from sitl.samples import EscCommand
 from sitl.sensors import SensorSuite
@@ -78,10 +78,8 @@ class ClosedLoop:
         self.idle_cmd_us = np.full(airframe.n_rotors, airframe.motor.pwm_min_us)
 
     def _wind(self) -> Wind:
-        wind = Wind()
-        for start, duration, amp in self.scenario.gust_arrays():
-            wind.add_gust(start, duration, amp)
-        return wind
+        gusts = tuple(Gust(g.start_s, g.duration_s, tuple(g.amplitude_ned_m_s)) for g in self.scenario.gusts)
+        return Wind(gusts=gusts)
 
     # ------------------------------------------------------------------------------------------ run
     def run(self, duration_s: float | None = None, realtime: bool = False) -> SimResult:

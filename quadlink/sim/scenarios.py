@@ -11,9 +11,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from quadlink.samples import Setpoint
+from sitl.environment import Gust
 
 DEG = math.pi / 180.0
 
@@ -27,15 +26,6 @@ class Step:
     roll_deg: float | None = None
     pitch_deg: float | None = None
     yaw_deg: float | None = None
-
-
-@dataclass(frozen=True)
-class Gust:
-    """A 1-cos wind gust: NED amplitude [m/s], start and duration [s]."""
-
-    start_s: float
-    duration_s: float
-    amplitude_ned_m_s: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -80,9 +70,6 @@ class Scenario:
                 pitch = s.pitch_deg * DEG if s.pitch_deg is not None else pitch
                 yaw = s.yaw_deg * DEG if s.yaw_deg is not None else yaw
         return Setpoint(time_s=t_s, pd_m=-h, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw)
-
-    def gust_arrays(self) -> list[tuple[float, float, np.ndarray]]:
-        return [(g.start_s, g.duration_s, np.array(g.amplitude_ned_m_s, dtype=float)) for g in self.gusts]
 
 
 SCENARIOS: dict[str, Scenario] = {
