@@ -26,8 +26,13 @@ def euler_to_dcm(phi: float, theta: float, psi: float) -> np.ndarray:
 
 
 def dcm_to_euler(R: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles [phi, theta, psi] [rad] from R_b^i; theta is clipped to [-pi/2, pi/2]."""
+    """ZYX Euler angles [phi, theta, psi] [rad] from R_b^i; theta is clipped to [-pi/2, pi/2].
+
+    At gimbal lock (theta = ±pi/2, where only phi ∓ psi is defined) phi = 0 and psi carries the rotation.
+    """
     theta = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
+    if np.hypot(R[2, 1], R[2, 2]) < 1e-9:
+        return np.array([0.0, theta, np.arctan2(-R[0, 1], R[1, 1])])
     phi = np.arctan2(R[2, 1], R[2, 2])
     psi = np.arctan2(R[1, 0], R[0, 0])
     return np.array([phi, theta, psi])
