@@ -1,0 +1,80 @@
+"""``open_sim_logger``: the McapLogger of a ``quadlink sim`` run, with the metadata replay needs.
+
+Records in the ``quadlink`` metadata: airframe name, estimator/controller names and their full
+configurations (the gains, as JSON), control and physics rates, seed, scenario and its arm time, the
+command line and versions; attaches the airframe TOML (``airframe.toml``) and its motor model
+(``motor_model.json``). Installs the SIGINT/SIGTERM handlers that finish the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from quadlink.log.writer import McapLogger, install_signal_finish
+
+
+def _asdict(obj: Any) -> Any:
+    return dataclasses.asdict(obj) if dataclasses.is_dataclass(obj) else obj
+
+
+def sim_metadata(airframe: Any, args: Any) -> tuple[dict[str, Any], dict[str, bytes]]:
+    """(metadata, attachments) for a sim run from its airframe and parsed CLI ``args``."""
+    meta: dict[str, Any] = {
+        "airframe": airframe.name,
+        "estimator": getattr(args, "estimator", "ekf"),
+        "controller": getattr(args, "controller", "lqr"),
+        "seed": getattr(args, "seed", 0),
+        "control_hz": getattr(args, "control_hz", 250.0),
+        "physics_hz": getattr(args, "physics_hz", 1000.0),
+        "scenario": getattr(args, "scenario", ""),
+        "command_line": sys.argv,
+        "schedule": "controller runs at every /control/setpoint log time on the latest estimate; "
+                    "/estimate/state is logged at that time; idle /motors/command before arming",
+    }
+    try:
+        from quadlink.control import load_config as load_ctrl
+
+        meta["controller_config"] = _asdict(load_ctrl(getattr(args, "controller_config", None)))
+    except Exception as exc:  # noqa: BLE001 - metadata must never stop a run
+        meta["controller_config_error"] = str(exc)
+    try:
+        from quadlink.estimation import load_config as load_est
+
+        meta["estimator_config"] = _asdict(load_est(meta["estimator"]))
+    except Exception as exc:  # noqa: BLE001
+        meta["estimator_config_error"] = str(exc)
+    try:
+        from quadlink.sim.scenarios import make_scenario
+
+        meta["arm_time_s"] = make_scenario(meta["scenario"]).arm_time_s if meta["scenario"] else None
+    except Exception:  # noqa: BLE001
+        pass
+    if meta.get("arm_time_s") is None:
+        meta.pop("arm_time_s", None)
+    atts: dict[str, bytes] = {}
+    src = Path(str(getattr(airframe, "source", "")))
+    if src.suffix == ".toml" and src.is_file():
+        atts["airframe.toml"] = src.read_bytes()
+    try:
+        atts["motor_model.json"] = json.dumps(
+            {k: v for k, v in dataclasses.asdict(airframe.motor).items() if not k.startswith("_")}, default=str
+        ).encode()
+    except Exception:  # noqa: BLE001
+        pass
+    return meta, atts
+
+
+def open_sim_logger(path: str | Path, *, airframe: Any, args: Any, signals: bool = True, **kw: Any) -> McapLogger:
+    """The logger ``quadlink sim --log`` writes to (signal handlers installed when ``signals``)."""
+    meta, atts = sim_metadata(airframe, args)
+    lg = McapLogger(path, metadata=meta, attachments=atts, **kw)
+    if signals:
+        try:
+            install_signal_finish(lg)
+        except ValueError:  # not the main thread
+            pass
+    return lg

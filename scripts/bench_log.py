@@ -1,0 +1,168 @@
+"""Benchmark MCAP logging and replay: write rate, closed-loop logging overhead, replay speed.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python scripts/bench_log.py [--sim-seconds 10] [--messages 100000]
+
+1. write rate [msg/s] of ``McapLogger.log_sample`` on the closed loop's message mix (IMU, estimate,
+   setpoint, wrench, thrust, command, truth+tf, baro/mag/range), against mcap-python's ``Writer`` fed
+   the same pre-encoded JSON (encoding excluded there, so it is a lower bound of its cost);
+2. logging overhead on the closed loop (``quadlink.sim.runner.ClosedLoop``, hover, LQR + EKF): wall time
+   with the logger vs without (best of ``--repeats``), or on a synthetic stream when ``quadlink.sim``
+   is absent (said in the output);
+3. replay speed [x real time] of that closed-loop log with ``--check`` (estimator + controller re-run).
+The machine is shared and noisy: figures vary by tens of percent. LAST line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from quadlink import samples as qs  # noqa: E402
+from quadlink.log.writer import McapLogger, encoder_for  # noqa: E402
+from sitl.rotations import euler_to_quat  # noqa: E402
+
+
+def message_mix(t: float) -> list[tuple[str, object]]:
+    """One 250 Hz control tick's worth of messages of the closed loop (~1.7k msg per simulated s)."""
+    imu = qs.ImuSample(t, np.array([0.01, 0.02, 0.03]), np.array([0.0, 0.0, -9.81]))
+    est = qs.StateEstimate(t, np.zeros(3), np.zeros(3), -1.0, 0.0, quat_wxyz=np.array([1.0, 0, 0, 0]),
+                           cov_diag=np.ones(15), state_names=tuple(f"s{i}" for i in range(15)),
+                           innovations={"range": 0.1}, nis={"range": 0.5})
+    out = [("/sensors/imu", imu), ("/sensors/imu", imu), ("/estimate/state", est),
+           ("/control/setpoint", qs.Setpoint(t, -1.0)), ("/control/wrench", qs.Wrench(t, 11.0, np.zeros(3))),
+           ("/motors/thrust", qs.MotorThrusts(t, np.full(4, 2.9))),
+           ("/motors/command", qs.EscCommand(t, np.full(4, 1500.0)))]
+    return out
+
+
+def bench_write(n_ticks: int, tmp: Path) -> dict:
+    ticks = [message_mix(k / 250.0) for k in range(min(n_ticks, 2000))]
+    truth = qs.TruthState(0.0, np.zeros(12), euler_to_quat(0.0, 0.0, 0.1), np.zeros(3), np.zeros(3), np.zeros(3),
+                          np.zeros(4), np.zeros(3))
+    lg = McapLogger(tmp / "w.mcap", metadata={"bench": True})
+    n = 0
+    t0 = time.perf_counter()
+    for k in range(n_ticks):
+        t = k / 250.0
+        for topic, s in ticks[k % len(ticks)]:
+            lg.log_sample(topic, s, t)
+            n += 1
+        if k % 2 == 0:
+            lg.log_sample("/truth/state", truth, t)  # + /tf
+            n += 2
+    lg.close()
+    dt = time.perf_counter() - t0
+    ours = n / dt
+    # mcap-python Writer, pre-encoded payloads (JSON encoding not counted)
+    from mcap.writer import Writer
+
+    payloads = [[(topic, encoder_for(type(s))(s)) for topic, s in tick] for tick in ticks]
+    with open(tmp / "m.mcap", "wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema("x", "jsonschema", b"{}")
+        chans: dict[str, int] = {}
+        m = 0
+        t0 = time.perf_counter()
+        for k in range(n_ticks):
+            tns = k * 4_000_000
+            for topic, data in payloads[k % len(payloads)]:
+                cid = chans.get(topic)
+                if cid is None:
+                    cid = chans[topic] = w.register_channel(topic, "json", sid)
+                w.add_message(cid, tns, data, tns)
+                m += 1
+        w.finish()
+        dt_m = time.perf_counter() - t0
+    return {"quadlink_msg_s": ours, "mcap_python_preencoded_msg_s": m / dt_m, "messages": n,
+            "bytes_per_msg": (tmp / "w.mcap").stat().st_size / n}
+
+
+def bench_closed_loop(sim_s: float, repeats: int, tmp: Path) -> dict:
+    try:
+        import argparse as ap
+
+        from quadlink.log.session import open_sim_logger
+        from quadlink.sim.runner import ClosedLoop
+        from quadlink.sim.scenarios import make_scenario
+        from sitl.airframe import load_airframe
+    except ImportError as exc:
+        return {"mode": f"unavailable ({exc})"}
+    af = load_airframe("quad_x_450")
+    args = ap.Namespace(estimator="ekf", controller="lqr", seed=0, control_hz=250.0, physics_hz=1000.0,
+                        scenario="hover")
+    ClosedLoop(af, make_scenario("hover"), seed=0).run(1.0)  # warm-up (numba caches, imports)
+    best = {"off": 1e9, "on": 1e9, "cpu_off": 1e9, "cpu_on": 1e9}
+    msgs = 0
+    for _ in range(repeats):  # interleaved, best of each: the machine is shared
+        c0, t0 = time.process_time(), time.perf_counter()
+        ClosedLoop(af, make_scenario("hover"), seed=0).run(sim_s)
+        best["off"] = min(best["off"], time.perf_counter() - t0)
+        best["cpu_off"] = min(best["cpu_off"], time.process_time() - c0)
+        lg = open_sim_logger(tmp / "sim.mcap", airframe=af, args=args, signals=False)
+        c0, t0 = time.process_time(), time.perf_counter()
+        ClosedLoop(af, make_scenario("hover"), seed=0, logger=lg).run(sim_s)
+        lg.close()  # included: the last chunk, summary and fsync are part of logging's cost
+        best["on"] = min(best["on"], time.perf_counter() - t0)
+        best["cpu_on"] = min(best["cpu_on"], time.process_time() - c0)
+        msgs = lg.message_count
+    return {"mode": "closed loop (quadlink.sim ClosedLoop, hover, lqr+ekf)", "sim_s": sim_s,
+            "wall_no_log_s": best["off"], "wall_log_s": best["on"],
+            "overhead_pct": 100.0 * (best["on"] / best["off"] - 1.0),
+            "cpu_no_log_s": best["cpu_off"], "cpu_log_s": best["cpu_on"],
+            "cpu_overhead_pct": 100.0 * (best["cpu_on"] / best["cpu_off"] - 1.0),
+            "realtime_factor_no_log": sim_s / best["off"], "messages": msgs,
+            "msg_per_sim_s": msgs / sim_s, "log": str(tmp / "sim.mcap")}
+
+
+def bench_replay(log: Path) -> dict:
+    from quadlink.log.replay import replay_log
+
+    rep = replay_log(log)
+    return {"replay_ok": rep.ok, "replay_wall_s": rep.wall_s, "replay_log_s": rep.log_duration_s,
+            "replay_speed_x": rep.speed_x}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sim-seconds", type=float, default=10.0)
+    ap.add_argument("--ticks", type=int, default=20000, help="250 Hz ticks for the write-rate test")
+    ap.add_argument("--repeats", type=int, default=2)
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench_log_") as d:
+        tmp = Path(d)
+        res: dict = {"write": bench_write(a.ticks, tmp)}
+        res["closed_loop"] = bench_closed_loop(a.sim_seconds, a.repeats, tmp)
+        if "log" in res["closed_loop"]:
+            res["replay"] = bench_replay(Path(res["closed_loop"]["log"]))
+            res["closed_loop"].pop("log")
+    w, c, r = res["write"], res["closed_loop"], res.get("replay", {})
+    print(f"{'metric':46s} value")
+    print(f"{'McapLogger.log_sample [msg/s]':46s} {w['quadlink_msg_s']:,.0f}")
+    print(f"{'mcap-python Writer, pre-encoded [msg/s]':46s} {w['mcap_python_preencoded_msg_s']:,.0f}")
+    print(f"{'bytes per message (lz4)':46s} {w['bytes_per_msg']:.0f}")
+    if "overhead_pct" in c:
+        print(f"{'closed loop wall, no log / log [s]':46s} {c['wall_no_log_s']:.2f} / {c['wall_log_s']:.2f} "
+              f"({c['sim_s']:.0f} sim s, {c['realtime_factor_no_log']:.1f}x real time)")
+        print(f"{'logging overhead, wall / CPU time [%]':46s} {c['overhead_pct']:.1f} / {c['cpu_overhead_pct']:.1f}  "
+              f"({c['msg_per_sim_s']:.0f} msg per sim s)")
+    else:
+        print(f"closed loop: {c['mode']}")
+    if r:
+        print(f"{'replay --check speed [x real time]':46s} {r['replay_speed_x']:.1f} (ok={r['replay_ok']})")
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
