@@ -1,0 +1,593 @@
+"""Numba kernels of the error-state (multiplicative) EKF in ``quadlink.estimation.ekf``.
+
+Continuous-discrete EKF, Beard Table 4 / Algorithm 2: the prediction is driven by the gyro and the
+accelerometer at the IMU rate, the corrections arrive at their own rates. Attitude is a nominal unit
+quaternion ``q`` (body FRD -> NED) with a 3-vector body-frame error ``δθ`` (R_true = R̂·Exp(δθ)), which
+avoids the Euler singularity of Beard's 9-state filter; Euler angles are derived for the output only.
+
+Nominal state ``xs`` (17): q[w,x,y,z], gyro bias b_g (FRD), p_ned, v_ned, accel z bias b_az, baro
+offset b_baro, horizontal wind w_n, w_e (the rotor drag acts on the air-relative velocity v - w). Error
+state (16) in the order of ``ERR_NAMES``. All arrays are preallocated by the caller;
+the per-sample kernels do not allocate except the small m×m inverse in the correction.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# nominal-state layout
+XQ, XBG, XP, XV, XBAZ, XBB, XW = 0, 4, 7, 10, 13, 14, 15
+NX = 17
+# error-state layout
+ETH, EBG, EP, EV, EBAZ, EBB, EW = 0, 3, 6, 9, 12, 13, 14
+NE = 16
+ERR_NAMES = (
+    "dtheta_x", "dtheta_y", "dtheta_z", "bg_x", "bg_y", "bg_z", "pn", "pe", "pd", "vn", "ve", "vd",
+    "ba_z", "baro_offset", "wind_n", "wind_e",
+)
+
+# parameter vector layout (float64), filled by ekf.EkfConfig.param_vector
+PG, PDRAG, PMODE, PGYN, PGBRW, PACCN, PDRAGN, PABRW, PBBRW, PDTMAX, PGJUMP, PAJUMP, PSPIKEN, \
+    PCEILP, PCEILV, PFLOOR, PRESTW, PRESTA, PRESTV, PRESTTOL, PRESTTAU, PRESTH, PWRW = range(23)
+NPRM = 23
+# memory vector layout (float64)
+MGPREV, MAPREV, MNGS, MNAS, MASUM, MACNT, MOMEGA, MNAREJ, MEW, MEA, MVA, MREST = 0, 3, 6, 7, 8, 11, 12, 15, 16, \
+    19, 22, 25
+NMEM = 26
+# counter layout (int64)
+CNAN, CGSPIKE, CASPIKE, CAREJ, CANAN, CREST = 0, 1, 2, 3, 4, 5
+NCNT = 6
+# accelerometer-correction parameters (float64)
+AEVERY, ASNOISE, ASDRAG, ASGRAV, AKNORM, AGATE2, AGATE3, ARESET, AZUPT, ASREST = range(10)
+NAPRM = 10
+
+
+@njit(cache=True, inline="always")
+def _quat_to_dcm(q, R):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - w * z)
+    R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y)
+    R[2, 1] = 2 * (y * z + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def quat_mul_exp(q, a0, a1, a2):
+    """q <- q ⊗ Exp([a0, a1, a2]) (right multiplication: rotation vector in the body frame), normalized."""
+    ang = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    if ang < 1e-12:
+        dw, s = 1.0, 0.5
+    else:
+        dw = math.cos(0.5 * ang)
+        s = math.sin(0.5 * ang) / ang
+    dx, dy, dz = s * a0, s * a1, s * a2
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    nw = w * dw - x * dx - y * dy - z * dz
+    nx = w * dx + x * dw + y * dz - z * dy
+    ny = w * dy - x * dz + y * dw + z * dx
+    nz = w * dz + x * dy - y * dx + z * dw
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    q[0], q[1], q[2], q[3] = nw / n, nx / n, ny / n, nz / n
+
+
+@njit(cache=True)
+def _symmetrize_floor(P, floor):
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            m = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = m
+            P[j, i] = m
+        if P[i, i] < floor:
+            P[i, i] = floor
+
+
+@njit(cache=True)
+def _cap_variance(P, i, ceiling):
+    """Scale row and column ``i`` so that P[i, i] <= ceiling (a congruence: P stays PSD)."""
+    if P[i, i] > ceiling:
+        s = math.sqrt(ceiling / P[i, i])
+        for j in range(P.shape[0]):
+            P[i, j] *= s
+            P[j, i] *= s
+
+
+@njit(cache=True)
+def drag_coefficient(prm, fz):
+    """Linear rotor-drag coefficient c [1/s] at specific force f_z: c0·sqrt(T/T_hover) with T/m = -f_z."""
+    r = -fz / prm[PG]
+    if r < 0.0:
+        r = 0.0
+    return prm[PDRAG] * math.sqrt(r)
+
+
+@njit(cache=True)
+def predict(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R):
+    """Propagate x̂ and P over ``dt`` with one IMU sample (Beard Algorithm 2 lines 4-8).
+
+    Returns 0 when the sample was used, 1 when it was dropped (non-finite values). Gyro/accel values
+    that jump by more than the spike thresholds from the last accepted sample are replaced by that
+    sample (counted), for at most ``PSPIKEN`` consecutive samples. The interval is split into
+    substeps of at most ``PDTMAX``; each substep is Φ = I + F·h (+ the exact ½h²·∂a/∂x in the position
+    rows) and P <- Φ P Φᵀ + G Q Gᵀ h.
+    """
+    for k in range(3):
+        if not (math.isfinite(gyro[k]) and math.isfinite(accel[k])):
+            cnt[CNAN] += 1
+            return 1
+    # --- spike gating on magnitude jumps
+    jg = 0.0
+    ja = 0.0
+    for k in range(3):
+        jg = max(jg, abs(gyro[k] - mem[MGPREV + k]))
+        ja = max(ja, abs(accel[k] - mem[MAPREV + k]))
+    g = np.empty(3)
+    a = np.empty(3)
+    if jg > prm[PGJUMP] and mem[MNGS] < prm[PSPIKEN]:
+        mem[MNGS] += 1
+        cnt[CGSPIKE] += 1
+        for k in range(3):
+            g[k] = mem[MGPREV + k]
+    else:
+        mem[MNGS] = 0
+        for k in range(3):
+            g[k] = gyro[k]
+            mem[MGPREV + k] = gyro[k]
+    if ja > prm[PAJUMP] and mem[MNAS] < prm[PSPIKEN]:
+        mem[MNAS] += 1
+        cnt[CASPIKE] += 1
+        for k in range(3):
+            a[k] = mem[MAPREV + k]
+    else:
+        mem[MNAS] = 0
+        for k in range(3):
+            a[k] = accel[k]
+            mem[MAPREV + k] = accel[k]
+    for k in range(3):
+        mem[MASUM + k] += a[k]
+    mem[MACNT] += 1
+    if dt <= 0.0:
+        return 0
+    _rest_detect(xs, g, a, dt, prm, mem)
+    nsub = int(math.ceil(dt / prm[PDTMAX] - 1e-9))
+    if nsub < 1:
+        nsub = 1
+    h = dt / nsub
+    grav = prm[PG]
+    nz_i = np.empty(NE * NE, np.int64)
+    nz_k = np.empty(NE * NE, np.int64)
+    # at rest (e.g. on the ground, possibly tilted) the horizontal specific force is a contact force, not
+    # rotor drag: propagate with the measured f (a = R f + g = 0) and correct with gravity + zero velocity
+    drag_mode = prm[PMODE] > 0.5 and mem[MREST] < 0.5
+    n = NE
+    for _ in range(nsub):
+        wx = g[0] - xs[XBG]
+        wy = g[1] - xs[XBG + 1]
+        wz = g[2] - xs[XBG + 2]
+        mem[MOMEGA], mem[MOMEGA + 1], mem[MOMEGA + 2] = wx, wy, wz
+        _quat_to_dcm(xs[XQ:XQ + 4], R)
+        fx, fy, fz = a[0], a[1], a[2] - xs[XBAZ]
+        vn, ve, vd = xs[XV], xs[XV + 1], xs[XV + 2]
+        an, ae = vn - xs[XW], ve - xs[XW + 1]  # air-relative velocity
+        c = 0.0
+        if drag_mode:
+            # Beard §5.2 with linear rotor drag: the horizontal specific force of a multirotor is drag,
+            # f_xy = -c·v_b,xy, not gravity; only f_z (thrust) drives the prediction.
+            c = drag_coefficient(prm, fz)
+            vbx = R[0, 0] * an + R[1, 0] * ae + R[2, 0] * vd
+            vby = R[0, 1] * an + R[1, 1] * ae + R[2, 1] * vd
+            vbz = R[0, 2] * an + R[1, 2] * ae + R[2, 2] * vd
+            fx = -c * vbx
+            fy = -c * vby
+        else:
+            vbx = vby = vbz = 0.0
+        ax = R[0, 0] * fx + R[0, 1] * fy + R[0, 2] * fz
+        ay = R[1, 0] * fx + R[1, 1] * fy + R[1, 2] * fz
+        az = R[2, 0] * fx + R[2, 1] * fy + R[2, 2] * fz + grav
+        # ---- error-state Jacobian F (continuous)
+        F[:, :] = 0.0
+        # dθ' = -[ω]x dθ - dbg
+        F[ETH + 0, ETH + 1] = wz
+        F[ETH + 0, ETH + 2] = -wy
+        F[ETH + 1, ETH + 0] = -wz
+        F[ETH + 1, ETH + 2] = wx
+        F[ETH + 2, ETH + 0] = wy
+        F[ETH + 2, ETH + 1] = -wx
+        for k in range(3):
+            F[ETH + k, EBG + k] = -1.0
+            F[EP + k, EV + k] = 1.0
+        # dv' = -R [f]x dθ (+ R D [v_b]x dθ + R D Rᵀ dv in drag mode) - R e3 db_az
+        # M = [f]x - D [v_b]x with D = diag(-c, -c, 0); row i of (D [v_b]x) = d_i · row i of [v_b]x
+        m00, m01, m02 = 0.0, -fz, fy
+        m10, m11, m12 = fz, 0.0, -fx
+        m20, m21, m22 = -fy, fx, 0.0
+        if drag_mode:
+            # [v_b]x rows: (0,-vbz,vby), (vbz,0,-vbx); D rows scale by -c
+            m01 -= c * vbz
+            m02 += c * vby
+            m10 += c * vbz
+            m12 -= c * vbx
+        # drag mode: c = c0·sqrt(-(f_z - b_az)/g) also depends on b_az: ∂f_xy/∂b_az = -v_b,xy·∂c/∂b_az
+        dcb = 0.0
+        if drag_mode and fz < 0.0:
+            dcb = c / (2.0 * (-fz))
+        for i in range(3):
+            F[EV + i, ETH + 0] = -(R[i, 0] * m00 + R[i, 1] * m10 + R[i, 2] * m20)
+            F[EV + i, ETH + 1] = -(R[i, 0] * m01 + R[i, 1] * m11 + R[i, 2] * m21)
+            F[EV + i, ETH + 2] = -(R[i, 0] * m02 + R[i, 1] * m12 + R[i, 2] * m22)
+            F[EV + i, EBAZ] = -R[i, 2] - dcb * (R[i, 0] * vbx + R[i, 1] * vby)
+            if drag_mode:
+                for j in range(3):
+                    F[EV + i, EV + j] = -c * (R[i, 0] * R[j, 0] + R[i, 1] * R[j, 1])
+                for j in range(2):
+                    F[EV + i, EW + j] = c * (R[i, 0] * R[j, 0] + R[i, 1] * R[j, 1])
+        # ---- Φ = I + F h, position rows exact for the double integrator: + ½h² F[v, :]
+        hh = 0.5 * h * h
+        for i in range(3):
+            for j in range(n):
+                F[EP + i, j] += 0.5 * h * F[EV + i, j]
+        for i in range(n):
+            for j in range(n):
+                F[i, j] *= h
+            F[i, i] += 1.0
+        # P <- Φ P Φᵀ using the nonzeros of Φ (about 70 of 256)
+        nnz = 0
+        for i in range(n):
+            for k in range(n):
+                if F[i, k] != 0.0:
+                    nz_i[nnz] = i
+                    nz_k[nnz] = k
+                    nnz += 1
+        T1[:, :] = 0.0
+        for e in range(nnz):  # T1 = Φ P
+            i, k = nz_i[e], nz_k[e]
+            f = F[i, k]
+            for j in range(n):
+                T1[i, j] += f * P[k, j]
+        P[:, :] = 0.0
+        for e in range(nnz):  # P = T1 Φᵀ
+            j, k = nz_i[e], nz_k[e]
+            f = F[j, k]
+            for i in range(n):
+                P[i, j] += T1[i, k] * f
+        # ---- process noise G Q Gᵀ h
+        qg = prm[PGYN] ** 2 * h
+        qbg = prm[PGBRW] ** 2 * h
+        for k in range(3):
+            P[ETH + k, ETH + k] += qg
+            P[EBG + k, EBG + k] += qbg
+        qz = prm[PACCN] ** 2 * h
+        qxy = (prm[PDRAGN] ** 2 if drag_mode else prm[PACCN] ** 2) * h
+        for i in range(3):
+            for j in range(3):
+                P[EV + i, EV + j] += qxy * (R[i, 0] * R[j, 0] + R[i, 1] * R[j, 1]) + qz * R[i, 2] * R[j, 2]
+        P[EBAZ, EBAZ] += prm[PABRW] ** 2 * h
+        P[EBB, EBB] += prm[PBBRW] ** 2 * h
+        P[EW, EW] += prm[PWRW] ** 2 * h
+        P[EW + 1, EW + 1] += prm[PWRW] ** 2 * h
+        # ---- nominal state (attitude exact for constant ω over h)
+        quat_mul_exp(xs[XQ:XQ + 4], wx * h, wy * h, wz * h)
+        xs[XP] += vn * h + hh * ax
+        xs[XP + 1] += ve * h + hh * ay
+        xs[XP + 2] += vd * h + hh * az
+        xs[XV] += ax * h
+        xs[XV + 1] += ay * h
+        xs[XV + 2] += az * h
+    _symmetrize_floor(P, prm[PFLOOR])
+    for k in range(2):
+        _cap_variance(P, EP + k, prm[PCEILP])
+        _cap_variance(P, EV + k, prm[PCEILV])
+        _cap_variance(P, EW + k, prm[PCEILV])
+    _cap_variance(P, EV + 2, prm[PCEILV])
+    return 0
+
+
+@njit(cache=True)
+def joseph_update(xs, P, innov, H, Rm, gate, force, floor, dx_out, W1, W2):
+    """One correction (Beard Algorithm 2 lines 10-13) in Joseph form, χ²-gated on the NIS.
+
+    ``innov`` (m,), ``H`` (m, 14), ``Rm`` (m, m); ``W1``/``W2`` are (14, 14) work arrays. Returns the NIS;
+    state and P change only when NIS <= ``gate`` (or ``force``). A non-finite result leaves state and P
+    unchanged and returns NaN. The Joseph form P+ = (I-KH)P(I-KH)ᵀ + KRKᵀ is evaluated as
+    B = P - K(HP), P+ = B - (BHᵀ)Kᵀ + KRKᵀ (the same product, O(n²m) instead of O(n³)).
+    """
+    m = innov.shape[0]
+    n = P.shape[0]
+    PHt = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(n):
+                hjk = H[j, k]
+                if hjk != 0.0:
+                    s += P[i, k] * hjk
+            PHt[i, j] = s
+    S = Rm.copy()
+    for i in range(m):
+        for j in range(m):
+            s = 0.0
+            for k in range(n):
+                s += H[i, k] * PHt[k, j]
+            S[i, j] += s
+    if m == 1:
+        Si = np.empty((1, 1))
+        Si[0, 0] = 1.0 / S[0, 0]
+    else:
+        Si = np.linalg.inv(S)
+    nis = 0.0
+    for i in range(m):
+        for j in range(m):
+            nis += innov[i] * Si[i, j] * innov[j]
+    if not math.isfinite(nis) or nis < 0.0:
+        return math.nan
+    if nis > gate and not force:
+        return nis
+    K = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(m):
+                s += PHt[i, k] * Si[k, j]
+            K[i, j] = s
+    dx = np.zeros(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(m):
+            s += K[i, j] * innov[j]
+        dx[i] = s
+        if not math.isfinite(s):
+            return math.nan
+    # B = P - K (H P) = P - K PHtᵀ   (W1)
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(m):
+                s += K[i, k] * PHt[j, k]
+            W1[i, j] = P[i, j] - s
+    # BHt = B Hᵀ (n×m)
+    BHt = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(n):
+                hjk = H[j, k]
+                if hjk != 0.0:
+                    s += W1[i, k] * hjk
+            BHt[i, j] = s
+    KR = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(m):
+                s += K[i, k] * Rm[k, j]
+            KR[i, j] = s
+    ok = True
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(m):
+                s += (KR[i, k] - BHt[i, k]) * K[j, k]
+            v = W1[i, j] + s
+            W2[i, j] = v
+            if not math.isfinite(v):
+                ok = False
+    if not ok:
+        return math.nan
+    P[:, :] = W2
+    _symmetrize_floor(P, floor)
+    for i in range(n):
+        dx_out[i] = dx[i]
+    inject(xs, dx)
+    return nis
+
+
+@njit(cache=True)
+def inject(xs, dx):
+    """Fold an error-state correction into the nominal state (the reset Jacobian ≈ I is neglected)."""
+    quat_mul_exp(xs[XQ:XQ + 4], dx[ETH], dx[ETH + 1], dx[ETH + 2])
+    for k in range(3):
+        xs[XBG + k] += dx[EBG + k]
+        xs[XP + k] += dx[EP + k]
+        xs[XV + k] += dx[EV + k]
+    xs[XBAZ] += dx[EBAZ]
+    xs[XBB] += dx[EBB]
+    xs[XW] += dx[EW]
+    xs[XW + 1] += dx[EW + 1]
+
+
+# ------------------------------------------------------------------------------ measurement models
+@njit(cache=True)
+def accel_model(xs, prm, drag_mode, f, n_avg, s_noise, s_drag, s_grav, k_norm, innov, H, Rm):
+    """Accelerometer correction model; fills innov/H/Rm and returns m (2 or 3).
+
+    drag mode (multirotor, Beard §5.2): y = f_xy = -c·(Rᵀ v)_xy (linear rotor drag), which makes the
+    horizontal velocity — and through v' = R f + g the roll and pitch — observable without assuming
+    that the accelerometer sees gravity. gravity mode: y = f = Rᵀ(0, 0, -g) + e3·b_az with σ inflated by
+    k_norm·| |f| - g | (trust reduced when the specific force is far from 1 g). ``f`` is the mean of
+    ``n_avg`` samples: R = s_noise²/n_avg + s_model² (the model error does not average down).
+    """
+    R = np.empty((3, 3))
+    _quat_to_dcm(xs[XQ:XQ + 4], R)
+    H[:, :] = 0.0
+    Rm[:, :] = 0.0
+    vn, ve, vd = xs[XV], xs[XV + 1], xs[XV + 2]
+    if drag_mode:
+        c = drag_coefficient(prm, f[2] - xs[XBAZ])
+        vb = np.empty(3)
+        an, ae = vn - xs[XW], ve - xs[XW + 1]
+        for k in range(3):
+            vb[k] = R[0, k] * an + R[1, k] * ae + R[2, k] * vd
+        innov[0] = f[0] + c * vb[0]
+        innov[1] = f[1] + c * vb[1]
+        # v_b(δθ, δv) = v̂_b + [v̂_b]x δθ + R̂ᵀ δv
+        H[0, ETH + 1] = -c * (-vb[2])
+        H[0, ETH + 2] = -c * vb[1]
+        H[1, ETH + 0] = -c * vb[2]
+        H[1, ETH + 2] = -c * (-vb[0])
+        for j in range(3):
+            H[0, EV + j] = -c * R[j, 0]
+            H[1, EV + j] = -c * R[j, 1]
+        for j in range(2):
+            H[0, EW + j] = c * R[j, 0]
+            H[1, EW + j] = c * R[j, 1]
+        fzc = f[2] - xs[XBAZ]
+        if fzc < 0.0:  # c depends on b_az through f_z
+            dcb = c / (2.0 * (-fzc))
+            H[0, EBAZ] = -vb[0] * dcb
+            H[1, EBAZ] = -vb[1] * dcb
+        s2 = s_noise * s_noise / n_avg + s_drag * s_drag
+        Rm[0, 0] = s2
+        Rm[1, 1] = s2
+        return 2
+    g = prm[PG]
+    h0 = np.empty(3)
+    for k in range(3):
+        h0[k] = -g * R[2, k]
+    h0[2] += xs[XBAZ]
+    for k in range(3):
+        innov[k] = f[k] - h0[k]
+    h0[2] -= xs[XBAZ]
+    # h(δθ) = h0 + [h0]x δθ
+    H[0, ETH + 1] = -h0[2]
+    H[0, ETH + 2] = h0[1]
+    H[1, ETH + 0] = h0[2]
+    H[1, ETH + 2] = -h0[0]
+    H[2, ETH + 0] = -h0[1]
+    H[2, ETH + 1] = h0[0]
+    H[2, EBAZ] = 1.0
+    fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+    s = s_noise * s_noise / n_avg + s_grav * s_grav + (k_norm * (fn - g)) ** 2
+    for k in range(3):
+        Rm[k, k] = s
+    return 3
+
+
+@njit(cache=True)
+def heading_model(xs, psi_meas, sigma, innov, H, Rm):
+    """Yaw measurement (tilt-compensated magnetic heading): y = ψ; ∂ψ/∂δθ = (∂ψ/∂ε_world)·R̂."""
+    R = np.empty((3, 3))
+    _quat_to_dcm(xs[XQ:XQ + 4], R)
+    psi = math.atan2(R[1, 0], R[0, 0])
+    d = R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0]
+    e0 = -R[0, 0] * R[2, 0] / d
+    e1 = -R[1, 0] * R[2, 0] / d
+    e2 = 1.0
+    H[:, :] = 0.0
+    for j in range(3):
+        H[0, ETH + j] = e0 * R[0, j] + e1 * R[1, j] + e2 * R[2, j]
+    v = psi_meas - psi
+    innov[0] = (v + math.pi) % (2.0 * math.pi) - math.pi
+    Rm[0, 0] = sigma * sigma
+    return 1
+
+
+@njit(cache=True)
+def imu_step(xs, P, gyro, accel, dt, prm, aprm, mem, cnt, out, work, H, Rm):
+    """One IMU sample: prediction, then the accelerometer correction when ``AEVERY`` samples have been
+    averaged. Returns 1 if the sample was dropped, 2 if an accelerometer correction ran, else 0;
+    ``out[0]`` the accelerometer NIS, ``out[1]`` the innovation norm of the last correction, ``out[2:8]``
+    and ``out[8:8 + NE]`` scratch. ``work`` is (4, NE, NE) scratch (few arguments: cheaper dispatch)."""
+    F, T1, W1, W2 = work[0], work[1], work[2], work[3]
+    innov = out[2:8]
+    dx = out[8:8 + NE]
+    R = np.empty((3, 3))
+    st = predict(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R)
+    if st != 0:
+        return st
+    every = aprm[AEVERY]
+    if every <= 0.0 or mem[MACNT] < every:
+        return 0
+    n_avg = mem[MACNT]
+    f = np.empty(3)
+    for k in range(3):
+        f[k] = mem[MASUM + k] / n_avg
+        mem[MASUM + k] = 0.0
+    mem[MACNT] = 0.0
+    rest = mem[MREST] > 0.5
+    drag_mode = prm[PMODE] > 0.5 and not rest
+    s_grav = aprm[ASREST] if rest else aprm[ASGRAV]
+    m = accel_model(xs, prm, drag_mode, f, n_avg, aprm[ASNOISE], aprm[ASDRAG], s_grav, aprm[AKNORM], innov, H, Rm)
+    gate = aprm[AGATE2] if m == 2 else aprm[AGATE3]
+    force = mem[MNAREJ] >= aprm[ARESET]
+    nis = joseph_update(xs, P, innov[:m], H[:m], Rm[:m, :m], gate, force, prm[PFLOOR], dx, W1, W2)
+    s = 0.0
+    for k in range(m):
+        s += innov[k] * innov[k]
+    out[0] = nis
+    out[1] = math.sqrt(s)
+    if not math.isfinite(nis):
+        cnt[CANAN] += 1
+    elif nis > gate and not force:
+        cnt[CAREJ] += 1
+        mem[MNAREJ] += 1.0
+    else:
+        mem[MNAREJ] = 0.0
+    if rest:  # zero-velocity update
+        cnt[CREST] += 1
+        H[:, :] = 0.0
+        Rm[:, :] = 0.0
+        for k in range(3):
+            innov[k] = -xs[XV + k]
+            H[k, EV + k] = 1.0
+            Rm[k, k] = aprm[AZUPT] * aprm[AZUPT]
+        joseph_update(xs, P, innov[:3], H[:3], Rm[:3, :3], 1e300, True, prm[PFLOOR], dx, W1, W2)
+    return 2
+
+
+@njit(cache=True)
+def _rest_detect(xs, g, a, dt, prm, mem):
+    """At-rest flag from exponential window statistics (time constant PRESTTAU): mean bias-corrected rate,
+    accelerometer standard deviation and | |f| - g |, the estimated speed, and the height above the ground
+    (at most PRESTH: a quiet IMU alone cannot tell ground contact from a slowly drifting hover)."""
+    al = math.exp(-dt / prm[PRESTTAU])
+    for k in range(3):
+        mem[MEW + k] = al * mem[MEW + k] + (1.0 - al) * (g[k] - xs[XBG + k])
+        d = a[k] - mem[MEA + k]
+        mem[MEA + k] += (1.0 - al) * d
+        mem[MVA + k] = al * (mem[MVA + k] + (1.0 - al) * d * d)
+    wn = math.sqrt(mem[MEW] ** 2 + mem[MEW + 1] ** 2 + mem[MEW + 2] ** 2)
+    fn = math.sqrt(mem[MEA] ** 2 + mem[MEA + 1] ** 2 + mem[MEA + 2] ** 2)
+    va = max(mem[MVA], max(mem[MVA + 1], mem[MVA + 2]))
+    vn = math.sqrt(xs[XV] ** 2 + xs[XV + 1] ** 2 + xs[XV + 2] ** 2)
+    rest = (wn < prm[PRESTW] and va < prm[PRESTA] ** 2 and abs(fn - prm[PG]) < prm[PRESTTOL]
+            and vn < prm[PRESTV] and -xs[XP + 2] < prm[PRESTH])
+    mem[MREST] = 1.0 if rest else 0.0
+
+
+@njit(cache=True)
+def euler_from_quat(q, out):
+    """ZYX Euler angles [phi, theta, psi] of a unit quaternion [w, x, y, z] (as sitl.rotations.quat_to_euler)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    r10 = 2 * (x * y + w * z)
+    r00 = 1 - 2 * (y * y + z * z)
+    out[0] = math.atan2(r21, r22)
+    out[1] = -math.asin(min(1.0, max(-1.0, r20)))
+    out[2] = math.atan2(r10, r00)
+
+
+@njit(cache=True)
+def pack_output(xs, P, mem, out):
+    """out[0:3] Euler, out[3:6] rates (bias-corrected gyro), out[6:20] diag(P); returns True if all finite."""
+    euler_from_quat(xs[XQ:XQ + 4], out[0:3])
+    ok = True
+    for k in range(3):
+        out[3 + k] = mem[MOMEGA + k]
+    for i in range(NE):
+        out[6 + i] = P[i, i]
+        if not math.isfinite(P[i, i]):
+            ok = False
+    for i in range(NX):
+        if not math.isfinite(xs[i]):
+            ok = False
+    return ok

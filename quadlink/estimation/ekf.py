@@ -1,0 +1,525 @@
+"""Offboard error-state EKF: continuous-discrete form of Beard Table 4 / Algorithm 2.
+
+* Prediction at the IMU rate, driven by the gyro and the accelerometer (``_ekf_kernels.predict``):
+  attitude quaternion (body FRD -> NED) with a 3-vector body-frame error state (multiplicative EKF — no
+  Euler singularity; Euler angles only in the output), gyro bias, NED position and velocity, accel z bias
+  and baro offset (14 error states, ``ERR_NAMES``). Substeps of at most ``dt_max_s`` (Algorithm 2's N).
+* Corrections at their own rates, each χ²-gated on its NIS, Joseph form, P symmetrized and floored:
+  accelerometer (every ``accel_every`` IMU samples, on their mean): ``accel_model = "drag"`` uses the
+  multirotor model of Beard §5.2 with linear rotor drag, f_xy = -c·v_b,xy (the accelerometer of a
+  multirotor sees thrust + rotor drag, not gravity); ``"gravity"`` the gravity-direction model with R
+  inflated when | |f| - g | is large. Rangefinder: tilt-compensated height h = r·cosφ·cosθ (valid
+  samples only). Barometer: pressure altitude = -p_d + b_baro. Magnetometer: tilt-compensated heading.
+  GPS: NED position (flat earth around the first fix) and velocity. The drag model acts on the
+  air-relative velocity v - w with a horizontal wind state w (observable with GPS; without GPS the
+  velocity is in effect air-relative).
+* Initialization from the mean specific force over the first ``init_time_s`` with seed 000's tilt
+  formulas (``tilt.tilt_from_accel``); the gyro bias is seeded from the mean gyro when at rest.
+* Bad input never reaches the state: NaN samples are dropped and counted, IMU spikes (magnitude jumps)
+  held and counted, gated measurements counted in ``StateEstimate.rejected``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.stats import chi2
+
+from quadlink.estimation import _ekf_kernels as K
+from quadlink.estimation.config import EkfConfig
+from quadlink.estimation.lpf import LowPassFilter
+from quadlink.estimation.tilt import heading_from_mag, range_is_usable, tilt_from_accel
+from quadlink.samples import BaroSample, GpsSample, ImuSample, MagSample, RangeSample, StateEstimate
+from sitl.rotations import euler_to_quat
+
+ERR_NAMES = K.ERR_NAMES
+EARTH_RADIUS_M = 6378137.0
+_SENSORS = ("accel", "range", "baro", "mag", "gps")
+_F64 = np.dtype(np.float64)
+
+
+def default_drag_coefficient(airframe=None) -> float:
+    """c0 = n·k_d/m [1/s] of the linear rotor-drag model at hover (``aero.rotor_drag_n_s_m`` per rotor)."""
+    if airframe is None:
+        from sitl.airframe import load_airframe
+
+        airframe = load_airframe()
+    return float(airframe.n_rotors * airframe.rotor_drag_n_s_m / airframe.mass_kg)
+
+
+class Ekf:
+    """Error-state EKF; see the module docstring. ``predict(imu)``, ``correct(sample)``, ``estimate()``."""
+
+    name = "ekf"
+    state_names = ERR_NAMES
+
+    def __init__(self, config: EkfConfig | None = None, airframe=None) -> None:
+        self.config = c = config or EkfConfig()
+        g = float(getattr(airframe, "gravity_m_s2", 9.80665)) if airframe is not None else 9.80665
+        self.gravity_m_s2 = g
+        drag = c.rotor_drag_coeff_1_s if c.rotor_drag_coeff_1_s > 0 else default_drag_coefficient(airframe)
+        prm = np.zeros(K.NPRM)
+        prm[K.PG] = g
+        prm[K.PDRAG] = drag
+        prm[K.PMODE] = 1.0 if c.accel_model == "drag" else 0.0
+        prm[K.PGYN] = c.gyro_noise_density_rad_s_rthz
+        prm[K.PGBRW] = c.gyro_bias_rw_rad_s2_rthz
+        prm[K.PACCN] = c.accel_noise_density_m_s2_rthz
+        prm[K.PDRAGN] = c.drag_model_noise_m_s2_rthz
+        prm[K.PABRW] = c.accel_bias_rw_m_s3_rthz
+        prm[K.PBBRW] = c.baro_bias_rw_m_s_rthz
+        prm[K.PDTMAX] = c.dt_max_s
+        prm[K.PGJUMP] = c.gyro_spike_jump_rad_s
+        prm[K.PAJUMP] = c.accel_spike_jump_m_s2
+        prm[K.PSPIKEN] = c.spike_max_consecutive
+        prm[K.PCEILP] = c.horizontal_pos_var_ceiling_m2
+        prm[K.PCEILV] = c.vel_var_ceiling_m2_s2
+        prm[K.PFLOOR] = c.cov_floor
+        prm[K.PRESTW] = c.rest_gyro_max_rad_s
+        prm[K.PRESTA] = c.rest_accel_std_m_s2
+        prm[K.PRESTV] = c.rest_speed_max_m_s
+        prm[K.PRESTTOL] = c.rest_accel_tol_m_s2
+        prm[K.PRESTTAU] = c.rest_window_s if c.rest_detection else 1.0
+        prm[K.PRESTH] = c.rest_max_height_m
+        prm[K.PWRW] = 0.0  # the wind walks only while GPS is fused (without GPS it is not observable)
+        if not c.rest_detection:
+            prm[K.PRESTV] = -1.0  # never at rest
+        self._prm = prm
+        aprm = np.zeros(K.NAPRM)
+        aprm[K.AEVERY] = c.accel_every
+        aprm[K.ASNOISE] = c.accel_noise_sigma_m_s2
+        aprm[K.ASDRAG] = c.accel_drag_model_sigma_m_s2
+        aprm[K.ASGRAV] = c.accel_gravity_model_sigma_m_s2
+        aprm[K.AKNORM] = c.accel_norm_inflation
+        aprm[K.AGATE2] = chi2.ppf(c.accel_gate_probability, 2)
+        aprm[K.AGATE3] = chi2.ppf(c.accel_gate_probability, 3)
+        aprm[K.ARESET] = c.accel_gate_reset_count
+        aprm[K.AZUPT] = c.rest_velocity_sigma_m_s
+        aprm[K.ASREST] = c.rest_accel_model_sigma_m_s2
+        self._aprm = aprm
+        self._gate = {m: float(chi2.ppf(c.gate_probability, m)) for m in range(1, 7)}
+        # work buffers (no allocation per sample)
+        n = K.NE
+        self._W1 = np.zeros((n, n))
+        self._W2 = np.zeros((n, n))
+        self._H = np.zeros((6, n))
+        self._Rm = np.zeros((6, 6))
+        self._dx = np.zeros(n)
+        self._out = np.zeros(8 + n)
+        self._work = np.zeros((4, n, n))
+        self._pack = np.zeros(6 + n)
+        self._drag_mode = c.accel_model == "drag"
+        self._gyro_buf = np.zeros(3)
+        self._acc_buf = np.zeros(3)
+        self._rate_lpf = LowPassFilter(c.rate_lpf_cutoff_hz, 3) if c.rate_lpf_cutoff_hz > 0 else None
+        self.reset()
+
+    # ------------------------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget everything: the next IMU samples initialize the filter again."""
+        self.xs = np.zeros(K.NX)
+        self.xs[K.XQ] = 1.0
+        self.P = np.eye(K.NE) * 1e-3
+        self._mem = np.zeros(K.NMEM)
+        self._cnt = np.zeros(K.NCNT, dtype=np.int64)
+        self._t = math.nan
+        self._initialized = False
+        self._init_t0 = math.nan
+        self._init_g: list[np.ndarray] = []
+        self._init_a: list[np.ndarray] = []
+        self._yaw_from_mag = False
+        self._baro_init = False
+        self._height_init = False
+        self._gps_origin: tuple[float, float, float, float] | None = None
+        self._t_gps = -math.inf
+        self._wind_on = False
+        self._consec = dict.fromkeys(_SENSORS, 0)
+        self._bufs: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._rejected = {s: 0 for s in ("range", "baro", "mag", "gps")}
+        self._dropped = {s: 0 for s in ("imu_time", "imu_gap", "range_invalid", "baro_nan", "mag_nan", "gps_nan",
+                                         "numerical", "resets", "malformed")}
+        self._nis: dict[str, float] = {}
+        self._innovations: dict[str, float] = {}
+        self._diverged = False
+
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    @property
+    def at_rest(self) -> bool:
+        """The rest detector's verdict at the last IMU sample (zero-velocity + gravity corrections)."""
+        return bool(self._mem[K.MREST] > 0.5)
+
+    @property
+    def wind_ned_m_s(self) -> np.ndarray:
+        """Estimated horizontal wind (N, E, 0) [m/s]."""
+        return np.array([self.xs[K.XW], self.xs[K.XW + 1], 0.0])
+
+    @property
+    def rest_corrections(self) -> int:
+        return int(self._cnt[K.CREST])
+
+    def initialize(self, time_s: float, quat_wxyz: np.ndarray, gyro_bias_frd_rad_s: np.ndarray | None = None,
+                   pd_m: float | None = None, vd_m_s: float = 0.0, *, at_rest: bool = False,
+                   last_imu: ImuSample | None = None) -> None:
+        """Set the state and the initial covariance (``init_*`` settings) explicitly.
+
+        ``pd_m`` None: the first usable rangefinder sample sets the height.
+        """
+        c = self.config
+        self.xs[:] = 0.0
+        q = np.asarray(quat_wxyz, dtype=float)
+        self.xs[K.XQ:K.XQ + 4] = q / np.linalg.norm(q)
+        if gyro_bias_frd_rad_s is not None:
+            self.xs[K.XBG:K.XBG + 3] = gyro_bias_frd_rad_s
+        self.xs[K.XP + 2] = 0.0 if pd_m is None else pd_m
+        self._height_init = pd_m is not None
+        self.xs[K.XV + 2] = vd_m_s
+        sb = c.init_gyro_bias_rest_sigma_rad_s if at_rest else c.init_gyro_bias_sigma_rad_s
+        d = np.zeros(K.NE)
+        d[K.ETH:K.ETH + 2] = c.init_att_sigma_rad ** 2
+        d[K.ETH + 2] = c.init_yaw_sigma_rad ** 2
+        d[K.EBG:K.EBG + 3] = sb ** 2
+        d[K.EP:K.EP + 2] = c.horizontal_pos_var_ceiling_m2 if self._gps_origin is None else 1.0
+        d[K.EP + 2] = c.init_height_sigma_m ** 2
+        d[K.EV:K.EV + 3] = c.init_vel_sigma_m_s ** 2
+        d[K.EBAZ] = c.init_accel_bias_sigma_m_s2 ** 2
+        d[K.EBB] = 100.0
+        d[K.EW:K.EW + 2] = 0.0  # wind known (zero) until GPS arrives
+        self.P = np.diag(d)
+        self._t = float(time_s)
+        self._mem[:] = 0.0
+        if last_imu is not None:
+            self._mem[K.MGPREV:K.MGPREV + 3] = last_imu.gyro_frd_rad_s
+            self._mem[K.MAPREV:K.MAPREV + 3] = last_imu.accel_frd_m_s2
+        self._mem[K.MOMEGA:K.MOMEGA + 3] = self._mem[K.MGPREV:K.MGPREV + 3] - self.xs[K.XBG:K.XBG + 3]
+        self._mem[K.MEA:K.MEA + 3] = self._mem[K.MAPREV:K.MAPREV + 3]
+        self._initialized = True
+
+    def _initialize_from_window(self, imu: ImuSample) -> None:
+        """Seed 000 tilt from the mean specific force of the init window (see ``tilt.tilt_from_accel``)."""
+        c = self.config
+        f = np.mean(self._init_a, axis=0)
+        w = np.mean(self._init_g, axis=0)
+        phi, theta = tilt_from_accel(f)
+        at_rest = (abs(np.linalg.norm(f) - self.gravity_m_s2) < c.rest_accel_tol_m_s2
+                   and float(np.max(np.abs(w))) < c.rest_gyro_max_rad_s)
+        self.initialize(imu.time_s, euler_to_quat(phi, theta, 0.0), w if at_rest else None,
+                        at_rest=at_rest, last_imu=imu)
+        if at_rest:  # the seeded bias is only as good as the mean of the window
+            sem = np.std(self._init_g, axis=0) / math.sqrt(len(self._init_g))
+            for k in range(3):
+                self.P[K.EBG + k, K.EBG + k] = max(self.P[K.EBG + k, K.EBG + k], float(sem[k]) ** 2)
+        self._init_g.clear()
+        self._init_a.clear()
+
+    # ------------------------------------------------------------------------------------ IMU
+    def predict(self, imu: ImuSample) -> None:
+        """Propagate to ``imu.time_s`` (Beard Algorithm 2, prediction) and run the accel correction due."""
+        t = imu.time_s
+        if not self._initialized:
+            try:
+                g = np.asarray(imu.gyro_frd_rad_s, dtype=float).reshape(3)
+                a = np.asarray(imu.accel_frd_m_s2, dtype=float).reshape(3)
+                t = float(t)
+            except (TypeError, ValueError):
+                self._dropped["malformed"] += 1
+                return
+            if not (np.all(np.isfinite(g)) and np.all(np.isfinite(a)) and math.isfinite(t)):
+                self._cnt[K.CNAN] += 1
+                return
+            if not self._init_a:
+                self._init_t0 = t
+            self._init_g.append(g.copy())
+            self._init_a.append(a.copy())
+            if t - self._init_t0 >= self.config.init_time_s - 1e-9 and len(self._init_a) >= 3:
+                self._initialize_from_window(imu)
+            return
+        dt = t - self._t
+        if not dt > 0.0:  # NaN time, duplicate or out of order
+            self._dropped["imu_time"] += 1
+            return
+        if dt > self.config.max_gap_s:
+            self._dropped["imu_gap"] += 1
+        gyro = imu.gyro_frd_rad_s
+        acc = imu.accel_frd_m_s2
+        try:
+            if type(gyro) is not np.ndarray or gyro.dtype is not _F64 or gyro.shape != (3,):
+                gyro = self._gyro_buf
+                gyro[:] = imu.gyro_frd_rad_s
+            if type(acc) is not np.ndarray or acc.dtype is not _F64 or acc.shape != (3,):
+                acc = self._acc_buf
+                acc[:] = imu.accel_frd_m_s2
+        except (TypeError, ValueError):  # not three numbers
+            self._dropped["malformed"] += 1
+            return
+        st = K.imu_step(self.xs, self.P, gyro, acc, dt, self._prm, self._aprm, self._mem, self._cnt, self._out,
+                        self._work, self._H, self._Rm)
+        if st == 1:
+            return
+        self._t = t
+        if self._wind_on and t - self._t_gps > self.config.gps_timeout_s:
+            self._wind_on = False
+            self._prm[K.PWRW] = 0.0
+        if st == 2:
+            self._nis["accel"] = float(self._out[0])
+            self._innovations["accel"] = float(self._out[1])
+        if self._rate_lpf is not None:
+            self._rate_lpf.update(self._mem[K.MOMEGA:K.MOMEGA + 3], t)
+
+    # ------------------------------------------------------------------------------------ corrections
+    def _fuse(self, sensor: str, innov: np.ndarray, H: np.ndarray, Rm: np.ndarray) -> bool:
+        """Gated Joseph update; returns True when the measurement was used."""
+        m = innov.shape[0]
+        gate = self._gate[m]
+        nis = K.joseph_update(self.xs, self.P, innov, H, Rm, gate, False, self.config.cov_floor, self._dx,
+                              self._W1, self._W2)
+        self._innovations[sensor] = abs(float(innov[0])) if m == 1 else float(math.sqrt(innov @ innov))
+        if not nis == nis:
+            self._dropped["numerical"] += 1
+            return False
+        self._nis[sensor] = nis
+        if nis > gate:
+            self._rejected[sensor] += 1
+            self._consec[sensor] += 1
+            return False
+        self._consec[sensor] = 0
+        return True
+
+    def _reset_due(self, sensor: str) -> bool:
+        """After ``gate_reset_count`` consecutive rejections the sensor is believed again: its states are reset
+        to the measurement (a persistent step — new ground level, magnetic disturbance gone — not an outlier)."""
+        if self._consec[sensor] < self.config.gate_reset_count:
+            return False
+        self._consec[sensor] = 0
+        self._dropped["resets"] += 1
+        return True
+
+    def _reset_states(self, idx: list[int], values: list[float], variances: list[float]) -> None:
+        for i, var in zip(idx, variances, strict=True):
+            self.P[i, :] = 0.0
+            self.P[:, i] = 0.0
+            self.P[i, i] = var
+        for i, v in zip(idx, values, strict=True):
+            if i == K.EP + 2:
+                self.xs[K.XBB] += v - self.xs[K.XP + 2]  # the baro offset b = alt + p_d moves with p_d
+            self.xs[{K.EP: K.XP, K.EP + 1: K.XP + 1, K.EP + 2: K.XP + 2, K.EV: K.XV, K.EV + 1: K.XV + 1,
+                     K.EV + 2: K.XV + 2, K.EBB: K.XBB}[i]] = v
+
+    def _buffers(self, sensor: str, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Preallocated (innovation, H, R) of one sensor; H of range/baro/GPS is constant and set once."""
+        buf = self._bufs.get(sensor)
+        if buf is None:
+            buf = self._bufs[sensor] = (np.zeros(m), np.zeros((m, K.NE)), np.zeros((m, m)))
+        return buf
+
+    def _r22(self) -> float:
+        w, x, y, z = self.xs[K.XQ:K.XQ + 4]
+        return 1.0 - 2.0 * (x * x + y * y)  # R[2,2] = cosφ·cosθ
+
+    def correct_range(self, r: RangeSample) -> bool:
+        """Rangefinder: tilt-compensated height h = r·cosφ·cosθ = -p_d (flat ground at p_d = 0)."""
+        c22 = self._r22()
+        if not range_is_usable(r, c22, self.config.range_max_tilt_rad):
+            self._dropped["range_invalid"] += 1
+            return False
+        if not self._height_init or self._reset_due("range"):
+            # first usable range (or a persistent step): p_d = -h
+            self._reset_states([K.EP + 2], [-r.range_m * c22], [(self.config.range_sigma_m * c22) ** 2])
+            self._height_init = True
+            return True
+        innov, H, Rm = self._buffers("range", 1)
+        innov[0] = r.range_m * c22 + self.xs[K.XP + 2]
+        H[0, K.EP + 2] = -1.0
+        Rm[0, 0] = (self.config.range_sigma_m * c22) ** 2
+        return self._fuse("range", innov, H, Rm)
+
+    def correct_baro(self, b: BaroSample) -> bool:
+        """Barometer: pressure altitude = -p_d + b_baro; the offset is set by the first sample."""
+        alt = b.pressure_altitude_m
+        if not math.isfinite(alt):
+            self._dropped["baro_nan"] += 1
+            return False
+        sb = self.config.baro_sigma_m
+        if not self._baro_init or self._reset_due("baro"):
+            # b = alt + p_d: its error is e_pd - noise, so row/col copy p_d's and add σ².
+            self.xs[K.XBB] = alt + self.xs[K.XP + 2]
+            i, j = K.EBB, K.EP + 2
+            self.P[i, :] = self.P[j, :]
+            self.P[:, i] = self.P[:, j]
+            self.P[i, i] = self.P[j, j] + sb * sb
+            self._baro_init = True
+            return True
+        innov, H, Rm = self._buffers("baro", 1)
+        innov[0] = alt - (-self.xs[K.XP + 2] + self.xs[K.XBB])
+        H[0, K.EP + 2] = -1.0
+        H[0, K.EBB] = 1.0
+        Rm[0, 0] = sb * sb
+        return self._fuse("baro", innov, H, Rm)
+
+    def _euler(self) -> np.ndarray:
+        e = np.empty(3)
+        K.euler_from_quat(self.xs[K.XQ:K.XQ + 4], e)
+        return e
+
+    def correct_mag(self, m: MagSample) -> bool:
+        """Magnetometer: tilt-compensated heading (``tilt.heading_from_mag``); the first one sets the yaw."""
+        mag = m.mag_frd_gauss
+        phi, theta, psi = self._euler()
+        psi_m = heading_from_mag(mag, phi, theta, self.config.mag_declination_rad)
+        if not math.isfinite(psi_m):
+            self._dropped["mag_nan"] += 1
+            return False
+        if not self._yaw_from_mag or self._reset_due("mag"):
+            self.xs[K.XQ:K.XQ + 4] = euler_to_quat(phi, theta, psi_m)
+            self._yaw_from_mag = True
+            return True
+        innov, H, Rm = self._buffers("mag", 1)
+        K.heading_model(self.xs, psi_m, self.config.mag_heading_sigma_rad, innov, H, Rm)
+        return self._fuse("mag", innov, H, Rm)
+
+    def correct_gps(self, s: GpsSample) -> bool:
+        """GPS: NED position (flat earth around the first fix) and NED velocity."""
+        vel = np.asarray(s.vel_ned_m_s, dtype=float)
+        if s.fix_type < 3 or not all(math.isfinite(v) for v in (s.lat_deg, s.lon_deg, s.alt_m)):
+            self._dropped["gps_nan"] += 1
+            return False
+        if self._gps_origin is None:
+            # origin: the current horizontal estimate is (0, 0); the current p_d maps to this altitude
+            self._gps_origin = (s.lat_deg, s.lon_deg, s.alt_m, float(self.xs[K.XP + 2]))
+            if self.config.estimate_wind:
+                for k in (K.EW, K.EW + 1):
+                    self.P[k, k] = max(self.P[k, k], self.config.init_wind_sigma_m_s ** 2)
+            self.xs[K.XP:K.XP + 2] = 0.0
+            for k in (K.EP, K.EP + 1):
+                self.P[k, :] = 0.0
+                self.P[:, k] = 0.0
+                self.P[k, k] = max(s.eph_m, self.config.gps_pos_sigma_min_m) ** 2
+        lat0, lon0, alt0, pd0 = self._gps_origin
+        reset = self._reset_due("gps")
+        pn = math.radians(s.lat_deg - lat0) * EARTH_RADIUS_M
+        pe = math.radians(s.lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        pd = pd0 - (s.alt_m - alt0)
+        use_vel = bool(np.all(np.isfinite(vel)))
+        m = 6 if use_vel else 3
+        innov, H, Rm = self._buffers("gps6" if use_vel else "gps3", m)
+        y = (pn, pe, pd)
+        for k in range(3):
+            innov[k] = y[k] - self.xs[K.XP + k]
+            H[k, K.EP + k] = 1.0
+        sh = max(s.eph_m, self.config.gps_pos_sigma_min_m)
+        sv = max(s.epv_m, self.config.gps_pos_sigma_min_m)
+        Rm[0, 0] = Rm[1, 1] = sh * sh
+        Rm[2, 2] = sv * sv
+        if use_vel:
+            for k in range(3):
+                innov[3 + k] = vel[k] - self.xs[K.XV + k]
+                H[3 + k, K.EV + k] = 1.0
+                Rm[3 + k, 3 + k] = self.config.gps_vel_sigma_m_s ** 2
+        if reset:
+            idx = [K.EP, K.EP + 1, K.EP + 2] + ([K.EV, K.EV + 1, K.EV + 2] if use_vel else [])
+            self._reset_states(idx, [float(innov[k] + self.xs[K.XP + k]) for k in range(3)]
+                               + ([float(v) for v in vel] if use_vel else []), [float(Rm[k, k]) for k in range(m)])
+            self._t_gps = self._t
+            return True
+        ok = self._fuse("gps", innov, H, Rm)
+        if ok:
+            self._t_gps = self._t
+            if self.config.estimate_wind and not self._wind_on:
+                self._wind_on = True
+                self._prm[K.PWRW] = self.config.wind_rw_m_s_rthz
+        return ok
+
+    def correct(self, sample) -> StateEstimate:
+        """Fuse one Range/Baro/Mag/Gps sample (an ImuSample is predicted); returns the estimate after it."""
+        self._correct(sample)
+        return self.estimate()
+
+    def _correct(self, sample) -> bool:
+        if isinstance(sample, ImuSample):
+            self.predict(sample)
+            return True
+        if not isinstance(sample, (RangeSample, BaroSample, MagSample, GpsSample)):
+            raise TypeError(f"Ekf cannot use a {type(sample).__name__}")
+        if not self._initialized:
+            return False
+        try:
+            if isinstance(sample, RangeSample):
+                return self.correct_range(sample)
+            if isinstance(sample, BaroSample):
+                return self.correct_baro(sample)
+            if isinstance(sample, MagSample):
+                return self.correct_mag(sample)
+            return self.correct_gps(sample)
+        except (TypeError, ValueError, IndexError):  # malformed fields (wrong shape, not numbers)
+            self._dropped["malformed"] += 1
+            return False
+
+    def update(self, sample) -> StateEstimate | None:
+        """Any sample: an ImuSample is predicted (returns None), others corrected (returns the estimate)."""
+        if isinstance(sample, ImuSample):
+            self.predict(sample)
+            return None
+        return self.correct(sample)
+
+    def process(self, sample) -> bool:
+        """Route any sample like ``update`` without building a StateEstimate (the hot-loop path); True if
+        the sample was used (predicted, fused, or used to initialize/reset a state)."""
+        if type(sample) is ImuSample:
+            self.predict(sample)
+            return True
+        return self._correct(sample)
+
+    # ------------------------------------------------------------------------------------ output
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Gated measurements per sensor, and dropped/held samples by reason."""
+        nan, gspike, aspike, arej, anum, _ = self._cnt.tolist()
+        out = {"accel": arej, **self._rejected, "imu_nan": nan, "gyro_spike": gspike, "accel_spike": aspike,
+               **self._dropped}
+        out["numerical"] += anum
+        return out
+
+    def estimate(self) -> StateEstimate:
+        """The current estimate.
+
+        ``euler_rad`` from the quaternion; ``rates_frd_rad_s`` the bias-corrected gyro (Beard eq. 45 LPF if
+        ``rate_lpf_cutoff_hz`` > 0); ``pos_ned_m`` N/E are NaN unless GPS was fused within ``gps_timeout_s``
+        (D is p_d); ``vel_ned_m_s`` N/E are reported in drag mode (air-relative without GPS) or with GPS;
+        ``cov_diag`` in ``ERR_NAMES`` order (attitude entries: body-frame error angles [rad²]);
+        ``nis``/``innovations`` the last value per sensor; ``rejected`` gated counts per sensor plus
+        dropped samples by reason; ``healthy`` False before initialization, on non-finite values, or
+        when the roll/pitch σ exceeds ``health_att_sigma_max_rad``.
+        """
+        c = self.config
+        finite = K.pack_output(self.xs, self.P, self._mem, self._pack)
+        X = self.xs.copy()  # one private copy; the fields below are disjoint views of it
+        O = self._pack.copy()
+        cov = O[6:6 + K.NE]
+        healthy = (self._initialized and finite
+                   and max(O[6 + K.ETH], O[6 + K.ETH + 1]) < c.health_att_sigma_max_rad ** 2)
+        gps_recent = (self._t - self._t_gps) <= c.gps_timeout_s
+        if not (gps_recent or self._drag_mode):
+            X[K.XV:K.XV + 2] = np.nan
+        if not gps_recent:
+            X[K.XP:K.XP + 2] = np.nan
+        return StateEstimate(
+            time_s=self._t if self._t == self._t else 0.0,
+            euler_rad=O[0:3],
+            rates_frd_rad_s=self._rate_lpf.y.copy() if self._rate_lpf is not None else O[3:6],
+            pd_m=float(X[K.XP + 2]),
+            vd_m_s=float(X[K.XV + 2]),
+            quat_wxyz=X[K.XQ:K.XQ + 4],
+            pos_ned_m=X[K.XP:K.XP + 3],
+            vel_ned_m_s=X[K.XV:K.XV + 3],
+            gyro_bias_frd_rad_s=X[K.XBG:K.XBG + 3],
+            accel_bias_z_m_s2=float(X[K.XBAZ]),
+            cov_diag=cov,
+            state_names=ERR_NAMES,
+            innovations=dict(self._innovations),
+            nis=dict(self._nis),
+            rejected=self.rejected,
+            healthy=healthy,
+        )
