@@ -20,6 +20,8 @@ DEFAULT_CONNECT = {"px4-sitl": "tcpin:127.0.0.1:4560", "ardupilot-json": "udpin:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from quadlink.gcs.live import add_live_args
+
     p = sub.add_parser("hil", help="fly the built-in plant as the simulator of PX4 HITL, PX4 SITL or ArduPilot SITL")
     p.add_argument("--peer", required=True, choices=PEERS, help="what is on the other side")
     p.add_argument("--connect", default=None,
@@ -47,6 +49,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="give up when the peer has not shown up after this long [s] (default: wait)")
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    add_live_args(p)
     p.set_defaults(func=run)
 
 
@@ -104,19 +107,25 @@ def run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise UsageError("--duration must be > 0")
+    from quadlink.gcs.live import LiveSession
+
     backend = build_backend(args)
     stop = threading.Event()
+    live = LiveSession(args, f"quadlink hil {backend.name}", [backend.link] if hasattr(backend, "link") else [])
+    live.watch_hil(backend)
     old = signal.signal(signal.SIGINT, lambda *_: stop.set()) if threading.current_thread() is threading.main_thread() \
         else None
     try:
         if not args.json:
             print(f"quadlink hil: {backend.name} on {backend.address}, airframe {backend.airframe.name}; Ctrl-C stops")
+        live.start(stop=stop)
         if args.peer == "px4-hitl":
             stats = backend.serve(duration_s=args.duration, stop=stop)
         else:
             stats = backend.serve(duration_s=args.duration, idle_timeout_s=args.idle_timeout,
                                   connect_timeout_s=args.connect_timeout, stop=stop)
     finally:
+        live.close()
         backend.close()
         if old is not None:
             signal.signal(signal.SIGINT, old)
