@@ -44,6 +44,7 @@ class ClosedLoop:
     ``airframe`` is what the controller and estimator believe; the plant flies
     ``airframe.with_mass(m * scenario.mass_factor)`` (the mass-mismatch scenario).
     ``logger`` (optional) receives every stage's samples: ``logger.log_sample(topic, sample, t_s)``.
+    ``true_airframe`` (optional) replaces that plant airframe (``quadlink batch``: perturbed airframes).
     """
 
     def __init__(
@@ -58,6 +59,7 @@ class ClosedLoop:
         control_hz: float = 250.0,
         logger: Any | None = None,
         truth_log_hz: float = 100.0,
+        true_airframe: Airframe | None = None,
     ) -> None:
         self.airframe = airframe
         self.scenario = scenario
@@ -68,7 +70,7 @@ class ClosedLoop:
         self.control_hz = control_hz
         self.logger = logger
         self.truth_log_hz = truth_log_hz
-        self.true_airframe = airframe.with_mass(airframe.mass_kg * scenario.mass_factor)
+        self.true_airframe = true_airframe or airframe.with_mass(airframe.mass_kg * scenario.mass_factor)
         self.plant = Plant(self.true_airframe, physics_hz=physics_hz, seed=seed, wind=self._wind())
         self.sensors = SensorSuite(self.true_airframe, seed=seed, overrides=scenario.sensor_faults or None)
         self.estimator = make_estimator(estimator, airframe=airframe)
@@ -113,7 +115,7 @@ class ClosedLoop:
                     if isinstance(s, ImuSample):
                         est.predict(s)
                     else:
-                        est.update(s)
+                        est.process(s)
                     if logger is not None:
                         logger.log_sample(_sensor_topic(s), s, s.time_s)
             if next_ctrl <= plant.time_s + 1e-9:
@@ -239,20 +241,31 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def step_response(t: np.ndarray, y: np.ndarray, t0: float, t1: float, y0: float, y1: float,
-                  band: float = 0.02) -> tuple[float | None, float]:
-    """Settling time (to ±band of the step) and overshoot [%] of ``y`` for a step y0 -> y1 at t0 (until t1)."""
+                  band: float = 0.02) -> tuple[float | None, float, float]:
+    """Settling time, overshoot [%] and steady-state offset of ``y`` for a commanded step y0 -> y1 at t0.
+
+    As MATLAB's ``stepinfo``: settling (to ±band of the step size) and overshoot are measured against the
+    response's own final value (mean over the last 0.25 s before ``t1``); the offset of that final value
+    from the command (estimator bias, drag droop) is returned separately. Settling time is None when the
+    response is still outside the band at ``t1``.
+    """
     m = (t >= t0) & (t < t1)
     if not np.any(m):
-        return None, float("nan")
-    tt, yy = t[m] - t0, (y[m] - y0) / (y1 - y0)
-    overshoot = max(0.0, float(np.max(yy) - 1.0) * 100.0)
-    outside = np.nonzero(np.abs(yy - 1.0) > band)[0]
+        return None, float("nan"), float("nan")
+    tt, yy = t[m] - t0, y[m]
+    final = float(np.mean(yy[tt >= tt[-1] - 0.25]))
+    size = final - y0
+    if abs(size) < 1e-9:
+        return None, float("nan"), final - y1
+    z = (yy - y0) / size
+    overshoot = max(0.0, float(np.max(z) - 1.0) * 100.0)
+    outside = np.nonzero(np.abs(z - 1.0) > band * abs((y1 - y0) / size))[0]
     if len(outside) == 0:
-        return 0.0, overshoot
+        return 0.0, overshoot, final - y1
     last = outside[-1]
-    if last == len(yy) - 1:
-        return None, overshoot
-    return float(tt[last + 1]), overshoot
+    if last == len(z) - 1:
+        return None, overshoot, final - y1
+    return float(tt[last + 1]), overshoot, final - y1
 
 
 def compute_metrics(series: dict[str, np.ndarray], sc: Scenario, airframe: Airframe, plant: Plant) -> dict:
@@ -292,9 +305,10 @@ def compute_metrics(series: dict[str, np.ndarray], sc: Scenario, airframe: Airfr
         out["tilt_window_ground_speed_m_s"] = float(np.mean(np.abs(x[w, 3])))
     if sc.measure_roll_step is not None:
         t0, t1, target = sc.measure_roll_step
-        settle, over = step_response(t, x[:, 6], t0, t1, 0.0, math.radians(target))
+        settle, over, offset = step_response(t, x[:, 6], t0, t1, 0.0, math.radians(target))
         out["settling_time_s"] = settle
         out["overshoot_pct"] = over
+        out["step_steady_state_offset_deg"] = math.degrees(offset)
     else:
         out["settling_time_s"] = None
         out["overshoot_pct"] = None

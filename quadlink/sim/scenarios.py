@@ -11,10 +11,17 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from quadlink.samples import Setpoint
 from sitl.environment import Gust
 
 DEG = math.pi / 180.0
+# shared read-only defaults: a Setpoint per control tick must not allocate two arrays
+_NAN3 = np.full(3, np.nan)
+_ZERO3 = np.zeros(3)
+_NAN3.flags.writeable = False
+_ZERO3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -69,7 +76,7 @@ class Scenario:
                 roll = s.roll_deg * DEG if s.roll_deg is not None else roll
                 pitch = s.pitch_deg * DEG if s.pitch_deg is not None else pitch
                 yaw = s.yaw_deg * DEG if s.yaw_deg is not None else yaw
-        return Setpoint(time_s=t_s, pd_m=-h, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw)
+        return Setpoint(t_s, -h, roll, pitch, yaw, _NAN3, _ZERO3)
 
 
 SCENARIOS: dict[str, Scenario] = {

@@ -16,8 +16,10 @@ over Δt = 1/f_s, the Kalibr / PX4 convention). The bias random walk is given as
 
 Defaults: TDK InvenSense ICM-42688-P, from its datasheet as I know it: gyro noise 2.8 mdps/√Hz,
 accelerometer noise 70 µg/√Hz (low-noise mode), ±2000 dps and ±16 g full scale, gyro zero-rate
-offset ±0.5 dps and accelerometer zero-g offset ±20 mg (drawn here with σ = a third of those, i.e.
-the datasheet bound taken as 3σ), sensitivity tolerance ±0.5 % (σ = 0.5 %/3). The datasheet gives no
+offset ±0.5 dps (drawn here with σ = a third of it, the datasheet bound taken as 3σ; the EKF estimates
+gyro bias), accelerometer zero-g offset ±20 mg — but the accelerometer of a flying vehicle is calibrated
+first, so the default bias is the residual of a 6-point calibration, σ = 1.5 mg (set
+``accel_bias_sigma_m_s2 = 0.0654`` for the raw part) — and sensitivity tolerance ±0.5 % (σ = 0.5 %/3). The datasheet gives no
 bias random walk; the defaults (4e-5 rad/s/√s, 1e-3 m/s²/√s) are typical MEMS figures of the kind
 PX4's and Kalibr's simulated IMUs use, not datasheet numbers.
 
@@ -37,9 +39,11 @@ import numpy as np
 from sitl.airframe import GRAVITY_M_S2
 from sitl.rotations import euler_to_dcm
 from sitl.samples import ImuSample, P, R, TruthBatch, TruthState
+from sitl.sensors import _kernels as K
 from sitl.sensors._common import (
+    BLOCK_ROWS,
     Sensor,
-    Stream,
+    SharedStream,
     check_nonnegative,
     check_positive,
     check_probability,
@@ -50,6 +54,29 @@ from sitl.sensors._common import (
 
 _DEG = math.pi / 180.0
 _UG = 1e-6 * GRAVITY_M_S2
+_IMU_FIELDS = ("time_s", "gyro_frd_rad_s", "accel_frd_m_s2", "temperature_c", "truth_gyro_frd_rad_s",
+               "truth_accel_frd_m_s2", "truth_spike")
+# setting the slots of the frozen dataclass directly (what its __init__ does via object.__setattr__, at twice
+# the cost); falls back to the constructor if ImuSample ever changes shape
+_IMU_SET = (tuple(getattr(ImuSample, n).__set__ for n in _IMU_FIELDS)
+            if getattr(ImuSample, "__slots__", None) == _IMU_FIELDS and not hasattr(ImuSample, "__post_init__")
+            else None)
+
+
+def _imu_sample(t: float, o: np.ndarray, temperature_c: float, spike: bool) -> ImuSample:
+    """ImuSample whose four vectors are views of ``o`` (12,): gyro, accel, truth gyro, truth accel."""
+    if _IMU_SET is None:
+        return ImuSample(t, o[0:3], o[3:6], temperature_c, o[6:9], o[9:12], spike)
+    s_t, s_g, s_a, s_temp, s_tg, s_ta, s_sp = _IMU_SET
+    smp = object.__new__(ImuSample)
+    s_t(smp, t)
+    s_g(smp, o[0:3])
+    s_a(smp, o[3:6])
+    s_temp(smp, temperature_c)
+    s_tg(smp, o[6:9])
+    s_ta(smp, o[9:12])
+    s_sp(smp, spike)
+    return smp
 
 
 @dataclass(frozen=True)
@@ -62,7 +89,9 @@ class ImuConfig:
     gyro_bias_rad_s: tuple[float, float, float] | None = None  # None: drawn with gyro_bias_sigma_rad_s
     accel_bias_m_s2: tuple[float, float, float] | None = None  # None: drawn with accel_bias_sigma_m_s2
     gyro_bias_sigma_rad_s: float = 0.5 * _DEG / 3.0
-    accel_bias_sigma_m_s2: float = 20e-3 * GRAVITY_M_S2 / 3.0
+    # residual after a 6-point calibration (PX4/ArduPilot accel cal leaves ~1-2 mg), not the raw ±20 mg
+    # datasheet offset: a multirotor EKF cannot tell an uncalibrated horizontal bias from tilt
+    accel_bias_sigma_m_s2: float = 1.5e-3 * GRAVITY_M_S2
     gyro_bias_walk_rad_s2_rthz: float = 4e-5
     accel_bias_walk_m_s3_rthz: float = 1e-3
     gyro_scale_error: tuple[float, float, float] | None = None  # None: drawn with scale_error_sigma
@@ -122,14 +151,23 @@ class Imu(Sensor[ImuConfig]):
 
     def _derive(self) -> None:
         c = self.config
+        if not hasattr(self, "_pk"):  # packed parameters, bias state and noise blocks of the compiled per-event path
+            self._pk = np.zeros(K.IMU_SIZE)
+            self._cur = np.zeros(3, dtype=np.int64)
+        pk = self._pk
         self._sigma = np.repeat([c.gyro_sigma_rad_s, c.accel_sigma_m_s2], 3)
         dt = 1.0 / c.rate_hz
         self._walk_step = np.repeat([c.gyro_bias_walk_rad_s2_rthz, c.accel_bias_walk_m_s3_rthz], 3) * math.sqrt(dt)
         self._has_walk = bool(np.any(self._walk_step > 0))
         self._range = np.repeat([c.gyro_range_rad_s, c.accel_range_m_s2], 3)
         self._spike = np.repeat([c.spike_gyro_rad_s, c.spike_accel_m_s2], 3)
-        self._sigma_l, self._walk_step_l = self._sigma.tolist(), self._walk_step.tolist()
-        self._range_l, self._spike_l = self._range.tolist(), self._spike.tolist()
+        pk[K.IMU_SIGMA:K.IMU_SIGMA + 6] = self._sigma
+        pk[K.IMU_WALK:K.IMU_WALK + 6] = self._walk_step
+        pk[K.IMU_RANGE:K.IMU_RANGE + 6] = self._range
+        pk[K.IMU_SPIKE:K.IMU_SPIKE + 6] = self._spike
+        pk[K.IMU_HAS_WALK] = 1.0 if self._has_walk else 0.0
+        pk[K.IMU_SPIKE_PROB] = c.spike_prob
+        self._temperature_c = c.temperature_c
         self._misalign_t = euler_to_dcm(*vec3(c, self.where, "misalignment_rad")).T
         if hasattr(self, "_scale"):
             self._update_gain()
@@ -139,17 +177,20 @@ class Imu(Sensor[ImuConfig]):
         draws = rng.standard_normal(12)  # always 12 draws, so given values do not shift the others
         gb, ab = vec3(c, self.where, "gyro_bias_rad_s"), vec3(c, self.where, "accel_bias_m_s2")
         gs, as_ = vec3(c, self.where, "gyro_scale_error"), vec3(c, self.where, "accel_scale_error")
-        self._bias_l = np.concatenate((
+        self._pk[K.IMU_BIAS:K.IMU_BIAS + 6] = np.concatenate((
             gb if gb is not None else c.gyro_bias_sigma_rad_s * draws[0:3],
             ab if ab is not None else c.accel_bias_sigma_m_s2 * draws[3:6],
-        )).tolist()
+        ))
         self._scale = np.concatenate((
             gs if gs is not None else c.scale_error_sigma * draws[6:9],
             as_ if as_ is not None else c.scale_error_sigma * draws[9:12],
         ))
-        self._noise = Stream(self._rngs[1], 6)
-        self._walk = Stream(self._rngs[2], 6)
-        self._events = Stream(self._rngs[3], 7, kind="uniform")
+        pk, b = self._pk, BLOCK_ROWS
+        self._noise = SharedStream(self._rngs[1], pk[K.IMU_NOISE:K.IMU_WALKS].reshape(b, 6), self._cur, 0)
+        self._walk = SharedStream(self._rngs[2], pk[K.IMU_WALKS:K.IMU_EVENTS].reshape(b, 6), self._cur, 1)
+        self._events = SharedStream(self._rngs[3], pk[K.IMU_EVENTS:K.IMU_SIZE].reshape(b, 7), self._cur, 2,
+                                    kind="uniform")
+        self._streams = (self._noise, self._walk, self._events)
         self._update_gain()
 
     def _update_gain(self) -> None:
@@ -157,14 +198,15 @@ class Imu(Sensor[ImuConfig]):
         g[:3, :3] = np.diag(1.0 + self._scale[:3]) @ self._misalign_t
         g[3:, 3:] = np.diag(1.0 + self._scale[3:]) @ self._misalign_t
         self._gain_t = np.ascontiguousarray(g.T)
-        self._gain_l = [g[i, (i // 3) * 3 : (i // 3) * 3 + 3].tolist() for i in range(6)]
+        for i in range(6):
+            self._pk[K.IMU_GAIN + 3 * i:K.IMU_GAIN + 3 * i + 3] = g[i, (i // 3) * 3 : (i // 3) * 3 + 3]
 
     def _on_configure(self, old: ImuConfig, changes: dict[str, Any]) -> None:
         c = self.config
         if "gyro_bias_rad_s" in changes and c.gyro_bias_rad_s is not None:
-            self._bias_l[:3] = vec3(c, self.where, "gyro_bias_rad_s").tolist()
+            self._pk[K.IMU_BIAS:K.IMU_BIAS + 3] = vec3(c, self.where, "gyro_bias_rad_s")
         if "accel_bias_m_s2" in changes and c.accel_bias_m_s2 is not None:
-            self._bias_l[3:] = vec3(c, self.where, "accel_bias_m_s2").tolist()
+            self._pk[K.IMU_BIAS + 3:K.IMU_BIAS + 6] = vec3(c, self.where, "accel_bias_m_s2")
         if "gyro_scale_error" in changes and c.gyro_scale_error is not None:
             self._scale[:3] = vec3(c, self.where, "gyro_scale_error")
         if "accel_scale_error" in changes and c.accel_scale_error is not None:
@@ -174,7 +216,7 @@ class Imu(Sensor[ImuConfig]):
     @property
     def bias(self) -> np.ndarray:
         """Current bias [gyro rad/s ×3, accel m/s² ×3] (truth, for tests and evaluation)."""
-        return np.array(self._bias_l)
+        return self._pk[K.IMU_BIAS:K.IMU_BIAS + 6].copy()
 
     @property
     def scale_error(self) -> np.ndarray:
@@ -182,42 +224,13 @@ class Imu(Sensor[ImuConfig]):
 
     # ------------------------------------------------------------------------------- per event
     def measure(self, truth: TruthState) -> ImuSample:
-        """One ImuSample; unrolled scalar arithmetic (numpy calls on 3-vectors cost more than the math)."""
-        p, q, r = truth.state[P : R + 1].tolist()
-        fx, fy, fz = truth.specific_force_frd_m_s2.tolist()
-        z0, z1, z2, z3, z4, z5 = self._noise.one()
-        b, sg = self._bias_l, self._sigma_l
-        (g00, g01, g02), (g10, g11, g12), (g20, g21, g22), (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = (
-            self._gain_l)
-        y = [
-            g00 * p + g01 * q + g02 * r + b[0] + sg[0] * z0,
-            g10 * p + g11 * q + g12 * r + b[1] + sg[1] * z1,
-            g20 * p + g21 * q + g22 * r + b[2] + sg[2] * z2,
-            a00 * fx + a01 * fy + a02 * fz + b[3] + sg[3] * z3,
-            a10 * fx + a11 * fy + a12 * fz + b[4] + sg[4] * z4,
-            a20 * fx + a21 * fy + a22 * fz + b[5] + sg[5] * z5,
-        ]
-        if self._has_walk:
-            w, k = self._walk.one(), self._walk_step_l
-            self._bias_l = [b[0] + k[0] * w[0], b[1] + k[1] * w[1], b[2] + k[2] * w[2],
-                            b[3] + k[3] * w[3], b[4] + k[4] * w[4], b[5] + k[5] * w[5]]
-        spike = False
-        if self.config.spike_prob > 0:
-            u = self._events.one()
-            if u[0] < self.config.spike_prob:
-                spike = True
-                y = [y[i] - self._spike_l[i] if u[i + 1] < 0.5 else y[i] + self._spike_l[i] for i in range(6)]
-        lim = self._range_l
-        for i in range(6):
-            if y[i] > lim[i]:
-                y[i] = lim[i]
-            elif y[i] < -lim[i]:
-                y[i] = -lim[i]  # NaN passes through, as in np.clip
-        ya, xa = np.array(y), np.array((p, q, r, fx, fy, fz))
-        return ImuSample(
-            time_s=truth.time_s, gyro_frd_rad_s=ya[:3], accel_frd_m_s2=ya[3:], temperature_c=self.config.temperature_c,
-            truth_gyro_frd_rad_s=xa[:3], truth_accel_frd_m_s2=xa[3:], truth_spike=spike,
-        )
+        """One ImuSample: one compiled call (``sitl.sensors._kernels.imu_measure``) into one fresh array."""
+        out = np.empty(12)
+        code = K.imu_measure(truth.state, truth.specific_force_frd_m_s2, self._pk, self._cur, out)
+        while code < 0:  # a pre-drawn block is used up: draw the next one and call again
+            self._streams[-1 - code].refill()
+            code = K.imu_measure(truth.state, truth.specific_force_frd_m_s2, self._pk, self._cur, out)
+        return _imu_sample(truth.time_s, out, self._temperature_c, code == 1)
 
     # ---------------------------------------------------------------------------------- batch
     def _measure_rows(self, batch: TruthBatch, idx: np.ndarray) -> np.ndarray:
@@ -233,12 +246,12 @@ class Imu(Sensor[ImuConfig]):
         if self._has_walk:
             steps = self._walk.take(n, lead=1)  # b_0, then the n steps: cumsum gives b_0 … b_n
             steps[1:] *= self._walk_step
-            steps[0] = self._bias_l
+            steps[0] = self._pk[K.IMU_BIAS:K.IMU_BIAS + 6]
             np.cumsum(steps, axis=0, out=steps)
-            self._bias_l = steps[n].tolist()
+            self._pk[K.IMU_BIAS:K.IMU_BIAS + 6] = steps[n]
             y += steps[:n]
         else:
-            y += np.array(self._bias_l)
+            y += self._pk[K.IMU_BIAS:K.IMU_BIAS + 6]
         z = self._noise.take(n)
         z *= self._sigma
         y += z

@@ -23,8 +23,12 @@ def test_every_scenario_flies_without_crash(scenario: str, controller: str):
     m = res.metrics
     assert not m["crashed"], m
     assert m["tilt_max_deg"] < 45.0
-    # it really took off and holds a height near the setpoint
-    assert m["altitude_rms_error_m"] is not None and m["altitude_rms_error_m"] < 0.25, m
+    # it really took off and holds a height near the setpoint (the step scenario's 1 -> 2 m setpoint step
+    # is a jump, so its RMS includes the climb transient)
+    limit = 0.4 if scenario == "step" else 0.25
+    assert m["altitude_rms_error_m"] is not None and m["altitude_rms_error_m"] < limit, m
+    if not (controller == "pd" and scenario == "mass-mismatch"):  # seed 000's PD has no integral action
+        assert m["altitude_final_error_m"] < 0.1, m
 
 
 def test_hover_holds_height_and_estimates_attitude():
@@ -71,3 +75,15 @@ def test_cli_sim_json_and_plot(tmp_path, capsys):
 def test_cli_sim_bad_input_exit_2(capsys):
     assert main(["sim", "--airframe", "no_such_airframe", "--no-log"]) == 2
     assert "no_such_airframe" in capsys.readouterr().err
+
+
+def test_step_response_metrics_follow_stepinfo():
+    from quadlink.sim.runner import step_response
+
+    t = np.arange(0.0, 2.0, 0.004)
+    y = 10.2 * (1 - np.exp(-t / 0.05))  # final value 10.2 (a 0.2 offset), first order: no overshoot
+    settle, over, offset = step_response(t, y, 0.0, 2.0, 0.0, 10.0)
+    assert abs(settle - 0.05 * np.log(50.0)) < 0.01 and over == 0.0 and abs(offset - 0.2) < 1e-6
+    y2 = 10.0 * (1 - np.exp(-t / 0.05) * np.cos(20 * t))  # underdamped: overshoots
+    _, over2, _ = step_response(t, y2, 0.0, 2.0, 0.0, 10.0)
+    assert over2 > 1.0
