@@ -1,6 +1,7 @@
 """Down-looking pinhole camera that sees a ground target (Beard §5.3, §6.6 eqs. 55-57).
 
-Mounting (Beard §5.3): optical axis along body z (down), camera x = body right, camera y = body back.
+Mounting (Beard §5.3), at the centre of mass: optical axis along body z (down), camera x = body right,
+camera y = body back.
 A point p^{v1} in the vehicle-1 frame (NED rotated by the heading ψ) is seen in the camera frame as
 
     p^c = R_g^c R_b^g R_{v1}^b p^{v1},    R_g^c R_b^g = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]   (Beard §6.6),

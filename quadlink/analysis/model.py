@@ -5,13 +5,15 @@
 - eigenvalues; controllability of the full 12-state model and of the reduced model of seed 000 Eq. 2
   (x_red = z, Φ, Θ, Ψ, ż, p, q, r — the seed lists six states for its 8-state matrices, a typo);
 - observability with a chosen sensor set (the output matrices below, linearized at hover);
-- the decoupled subsystems (which states each state's prediction needs: seed 000 "Tilt, orientation
-  and height dynamics (Φ, Θ, Ψ, z) are decoupled from remaining system. Only x and y direction are
-  coupled to pitch and roll angles.");
+- the decoupled subsystems (connected components of A's coupling graph) and, per state, which states
+  its prediction needs: seed 000 "Tilt, orientation and height dynamics (Φ, Θ, Ψ, z) are decoupled from
+  remaining system. Only x and y direction are coupled to pitch and roll angles.";
 - scaled variables (seed step 3): x_s = x / x_max, u_s = u / u_max.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -126,18 +128,39 @@ def _dependencies(A: np.ndarray) -> dict[str, list[str]]:
     return closure
 
 
-def _subsystems(closure: dict[str, list[str]]) -> list[list[str]]:
-    """Minimal closed subsystems: dependency sets not strictly containing another state's set."""
-    sets = {frozenset(v) for v in closure.values()}
-    minimal = [s for s in sets if not any(o < s for o in sets)]
-    ordered = sorted(minimal, key=lambda s: min(STATE_NAMES.index(x) for x in s))
-    return [[x for x in STATE_NAMES if x in s] for s in ordered]
+def _subsystems(A: np.ndarray) -> list[list[str]]:
+    """Decoupled subsystems: connected components of the coupling graph of A (either direction)."""
+    n = A.shape[0]
+    adj = (np.abs(A) > 1e-9) | (np.abs(A.T) > 1e-9)
+    seen: set[int] = set()
+    comps = []
+    for i in range(n):
+        if i in seen:
+            continue
+        comp, stack = {i}, [i]
+        while stack:
+            j = stack.pop()
+            for k in np.nonzero(adj[j])[0]:
+                if int(k) not in comp:
+                    comp.add(int(k))
+                    stack.append(int(k))
+        seen |= comp
+        comps.append([STATE_NAMES[k] for k in sorted(comp)])
+    return comps
 
 
 def analyze_model(airframe: Airframe, sensors: tuple[str, ...] = ("imu", "rangefinder")) -> dict:
     """Everything ``quadlink analyze`` prints, as plain Python values."""
     A, B = numerical_jacobian(airframe)
     As, Bs = seed_linear_model(airframe)
+    # the seed's closed forms have no aerodynamics: compare them with the drag-free plant, and list the
+    # entries rotor/frame drag adds to the real plant's linearization separately
+    nodrag = replace(airframe, rotor_drag_n_s_m=0.0, frame_drag_n_s2_m2=np.zeros(3))
+    A0, B0 = numerical_jacobian(nodrag)
+    drag_terms = [
+        {"row": STATE_NAMES[i], "col": STATE_NAMES[j], "value": float(A[i, j] - A0[i, j])}
+        for i, j in zip(*np.nonzero(np.abs(A - A0) > 1e-9), strict=True)
+    ]
     idx = [STATE_NAMES.index(s) for s in REDUCED_STATES]
     A_red, B_red = A[np.ix_(idx, idx)], B[idx]
     C, cnames = output_matrix(airframe, sensors)
@@ -155,7 +178,8 @@ def analyze_model(airframe: Airframe, sensors: tuple[str, ...] = ("imu", "rangef
         "state_names": list(STATE_NAMES),
         "A": A.tolist(),
         "B": B.tolist(),
-        "seed_max_abs_diff": {"A": float(np.max(np.abs(A - As))), "B": float(np.max(np.abs(B - Bs)))},
+        "seed_max_abs_diff": {"A": float(np.max(np.abs(A0 - As))), "B": float(np.max(np.abs(B0 - Bs)))},
+        "drag_terms": drag_terms,
         "eigenvalues": [[float(e.real), float(e.imag)] for e in eig],
         "controllability_rank_full": _ctrb_rank(A, B),
         "controllability_rank_reduced": _ctrb_rank(A_red, B_red),
@@ -166,7 +190,7 @@ def analyze_model(airframe: Airframe, sensors: tuple[str, ...] = ("imu", "rangef
         "unobservable_directions": [[{"state": s, "weight": w} for s, w in d] for d in unobs],
         "unobservable_states": sorted({d[0][0] for d in unobs}, key=STATE_NAMES.index),
         "dependencies": closure,
-        "decoupled_subsystems": _subsystems(closure),
+        "decoupled_subsystems": _subsystems(A),
         "scaling": {
             "x_max": dict(zip(STATE_NAMES, x_max.tolist(), strict=True)),
             "u_max_n": u_max.tolist(),

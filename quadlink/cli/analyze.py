@@ -46,7 +46,10 @@ def run(args: argparse.Namespace) -> int:
     print(_mat("A (numerical)", np.array(res["A"]), names))
     print(_mat("B (numerical, per rotor thrust)", np.array(res["B"]), names))
     d = res["seed_max_abs_diff"]
-    print(f"max |numerical - seed closed form| (NED-corrected): A {d['A']:.2e}, B {d['B']:.2e}")
+    print(f"max |numerical (drag off) - seed closed form| (NED-corrected): A {d['A']:.2e}, B {d['B']:.2e}")
+    if res["drag_terms"]:
+        print("entries rotor/frame drag adds (not in the seed): "
+              + ", ".join(f"d{e['row']}/d{e['col']} {e['value']:.3g}" for e in res["drag_terms"]))
     ev = ", ".join(f"{r:.3g}{i:+.3g}j" for r, i in res["eigenvalues"])
     print(f"eigenvalues: {ev}")
     print(f"controllability rank: full {res['controllability_rank_full']}/12, "

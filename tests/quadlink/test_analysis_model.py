@@ -17,9 +17,11 @@ def test_ranks_and_subsystems_of_the_seed_models():
     assert {"pn", "pe", "psi"} <= set(res["unobservable_states"])
     assert res["observability_rank"] < 12
     subs = [set(s) for s in res["decoupled_subsystems"]]
-    for group in ({"pd", "w"}, {"phi", "p"}, {"theta", "q"}, {"psi", "r"}):
+    # height and yaw are decoupled; x is coupled to pitch, y to roll (seed 000 Model Analysis)
+    for group in ({"pd", "w"}, {"psi", "r"}, {"pn", "u", "theta", "q"}, {"pe", "v", "phi", "p"}):
         assert group in subs
-    # x is coupled to pitch, y to roll (seed 000 Model Analysis)
+    assert set(res["dependencies"]["phi"]) == {"phi", "p"} and set(res["dependencies"]["theta"]) == {"theta", "q"}
+    assert set(res["dependencies"]["pd"]) == {"pd", "w"}
     assert "theta" in res["dependencies"]["pn"] and "phi" in res["dependencies"]["pe"]
     assert res["seed_max_abs_diff"]["A"] < 1e-5 and res["seed_max_abs_diff"]["B"] < 1e-4
 
