@@ -87,3 +87,11 @@ def test_step_response_metrics_follow_stepinfo():
     y2 = 10.0 * (1 - np.exp(-t / 0.05) * np.cos(20 * t))  # underdamped: overshoots
     _, over2, _ = step_response(t, y2, 0.0, 2.0, 0.0, 10.0)
     assert over2 > 1.0
+
+
+def test_cli_track_target_reports_both_runs(capsys):
+    assert main(["sim", "--scenario", "track-target", "--duration", "5", "--json", "--no-log"]) == 0
+    m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert m["scenario"] == "track-target" and not m["crashed"]
+    assert set(m["tracking_rms_error_m"]) == {"feedforward", "no_feedforward"}
+    assert "feedforward_gain_pct" in m
