@@ -5,10 +5,12 @@
 1. write rate [msg/s] of ``McapLogger.log_sample`` on the closed loop's message mix (IMU, estimate,
    setpoint, wrench, thrust, command, truth+tf, baro/mag/range), against mcap-python's ``Writer`` fed
    the same pre-encoded JSON (encoding excluded there, so it is a lower bound of its cost);
-2. logging overhead on the closed loop (``quadlink.sim.runner.ClosedLoop``, hover, LQR + EKF): wall time
-   with the logger vs without (best of ``--repeats``), or on a synthetic stream when ``quadlink.sim``
-   is absent (said in the output);
-3. replay speed [x real time] of that closed-loop log with ``--check`` (estimator + controller re-run).
+2. logging overhead on the closed loop (``quadlink.sim.runner.ClosedLoop``, hover, LQR + EKF): wall and
+   CPU time with the in-process logger and with the writer process (``quadlink.log.procwriter``, the
+   ``quadlink sim`` default on 2+ cores; its CPU is reported separately) vs without (best of ``--repeats``);
+   the writer process lowers wall time only when a core is free (loadavg printed);
+3. replay speed [x real time] of a ``--replay-seconds`` closed-loop log with ``--check`` (estimator +
+   controller re-run): the loop's speed (``ReplayReport.speed_x``) and end to end by CPU time.
 The machine is shared and noisy: figures vary by tens of percent. LAST line: one JSON object.
 """
 
@@ -88,6 +90,14 @@ def bench_write(n_ticks: int, tmp: Path) -> dict:
             "bytes_per_msg": (tmp / "w.mcap").stat().st_size / n}
 
 
+def _cpu() -> tuple[float, float]:
+    """(this process, its waited-for children) CPU time [s]: the writer process is a child."""
+    import resource
+
+    me, ch = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime, ch.ru_utime + ch.ru_stime
+
+
 def bench_closed_loop(sim_s: float, repeats: int, tmp: Path) -> dict:
     try:
         import argparse as ap
@@ -102,35 +112,59 @@ def bench_closed_loop(sim_s: float, repeats: int, tmp: Path) -> dict:
     args = ap.Namespace(estimator="ekf", controller="lqr", seed=0, control_hz=250.0, physics_hz=1000.0,
                         scenario="hover")
     ClosedLoop(af, make_scenario("hover"), seed=0).run(1.0)  # warm-up (numba caches, imports)
-    best = {"off": 1e9, "on": 1e9, "cpu_off": 1e9, "cpu_on": 1e9}
+    modes = {"off": None, "inproc": False, "process": True}  # process: quadlink.log.procwriter (sim default)
+    best = {m: {"wall": 1e9, "cpu": 1e9, "cpu_child": 1e9} for m in modes}
     msgs = 0
     for _ in range(repeats):  # interleaved, best of each: the machine is shared
-        c0, t0 = time.process_time(), time.perf_counter()
-        ClosedLoop(af, make_scenario("hover"), seed=0).run(sim_s)
-        best["off"] = min(best["off"], time.perf_counter() - t0)
-        best["cpu_off"] = min(best["cpu_off"], time.process_time() - c0)
-        lg = open_sim_logger(tmp / "sim.mcap", airframe=af, args=args, signals=False)
-        c0, t0 = time.process_time(), time.perf_counter()
-        ClosedLoop(af, make_scenario("hover"), seed=0, logger=lg).run(sim_s)
-        lg.close()  # included: the last chunk, summary and fsync are part of logging's cost
-        best["on"] = min(best["on"], time.perf_counter() - t0)
-        best["cpu_on"] = min(best["cpu_on"], time.process_time() - c0)
-        msgs = lg.message_count
-    return {"mode": "closed loop (quadlink.sim ClosedLoop, hover, lqr+ekf)", "sim_s": sim_s,
-            "wall_no_log_s": best["off"], "wall_log_s": best["on"],
-            "overhead_pct": 100.0 * (best["on"] / best["off"] - 1.0),
-            "cpu_no_log_s": best["cpu_off"], "cpu_log_s": best["cpu_on"],
-            "cpu_overhead_pct": 100.0 * (best["cpu_on"] / best["cpu_off"] - 1.0),
-            "realtime_factor_no_log": sim_s / best["off"], "messages": msgs,
-            "msg_per_sim_s": msgs / sim_s, "log": str(tmp / "sim.mcap")}
+        for m, proc in modes.items():
+            lg = None if proc is None else open_sim_logger(tmp / "sim.mcap", airframe=af, args=args, signals=False,
+                                                           process=proc)
+            (c0, k0), t0 = _cpu(), time.perf_counter()
+            ClosedLoop(af, make_scenario("hover"), seed=0, logger=lg).run(sim_s)
+            if lg is not None:
+                lg.close()  # included: the last chunk, summary, fsync (and waiting for the writer process)
+                msgs = lg.message_count
+            (c1, k1), w = _cpu(), time.perf_counter() - t0
+            b = best[m]
+            b["wall"], b["cpu"] = min(b["wall"], w), min(b["cpu"], c1 - c0)
+            b["cpu_child"] = min(b["cpu_child"], k1 - k0)
+    off = best["off"]
+    out: dict = {"mode": "closed loop (quadlink.sim ClosedLoop, hover, lqr+ekf)", "sim_s": sim_s,
+                 "wall_no_log_s": off["wall"], "cpu_no_log_s": off["cpu"],
+                 "realtime_factor_no_log": sim_s / off["wall"], "messages": msgs, "msg_per_sim_s": msgs / sim_s,
+                 "free_cores_hint": f"loadavg {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"}
+    for m in ("inproc", "process"):
+        b = best[m]
+        out[m] = {"wall_log_s": b["wall"], "overhead_pct": 100.0 * (b["wall"] / off["wall"] - 1.0),
+                  "cpu_log_s": b["cpu"], "cpu_overhead_pct": 100.0 * (b["cpu"] / off["cpu"] - 1.0),
+                  "writer_process_cpu_s": b["cpu_child"],
+                  "total_cpu_overhead_pct": 100.0 * ((b["cpu"] + b["cpu_child"]) / off["cpu"] - 1.0)}
+    return out
 
 
-def bench_replay(log: Path) -> dict:
+def bench_replay(sim_s: float, tmp: Path) -> dict:
+    """Log a ``sim_s`` closed-loop run (in-process logger), replay it with ``--check``."""
+    import argparse as ap
+
     from quadlink.log.replay import replay_log
+    from quadlink.log.session import open_sim_logger
+    from quadlink.sim.runner import ClosedLoop
+    from quadlink.sim.scenarios import make_scenario
+    from sitl.airframe import load_airframe
 
+    af = load_airframe("quad_x_450")
+    args = ap.Namespace(estimator="ekf", controller="lqr", seed=0, control_hz=250.0, physics_hz=1000.0,
+                        scenario="hover")
+    log = tmp / "replay.mcap"
+    lg = open_sim_logger(log, airframe=af, args=args, signals=False, process=False)
+    ClosedLoop(af, make_scenario("hover"), seed=0, logger=lg).run(sim_s)
+    lg.close()
+    c0, t0 = time.process_time(), time.perf_counter()
     rep = replay_log(log)
-    return {"replay_ok": rep.ok, "replay_wall_s": rep.wall_s, "replay_log_s": rep.log_duration_s,
-            "replay_speed_x": rep.speed_x}
+    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+    return {"replay_ok": rep.ok, "replay_log_s": rep.log_duration_s, "replay_loop_wall_s": rep.wall_s,
+            "replay_speed_x": rep.speed_x, "end_to_end_wall_s": wall, "end_to_end_cpu_s": cpu,
+            "end_to_end_speed_x_cpu": rep.log_duration_s / cpu if cpu > 0 else None}
 
 
 def main() -> int:
@@ -138,28 +172,34 @@ def main() -> int:
     ap.add_argument("--sim-seconds", type=float, default=10.0)
     ap.add_argument("--ticks", type=int, default=20000, help="250 Hz ticks for the write-rate test")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--replay-seconds", type=float, default=60.0, help="length of the replayed closed-loop run")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench_log_") as d:
         tmp = Path(d)
         res: dict = {"write": bench_write(a.ticks, tmp)}
         res["closed_loop"] = bench_closed_loop(a.sim_seconds, a.repeats, tmp)
-        if "log" in res["closed_loop"]:
-            res["replay"] = bench_replay(Path(res["closed_loop"]["log"]))
-            res["closed_loop"].pop("log")
+        if "messages" in res["closed_loop"]:
+            res["replay"] = bench_replay(a.replay_seconds, tmp)
     w, c, r = res["write"], res["closed_loop"], res.get("replay", {})
     print(f"{'metric':46s} value")
     print(f"{'McapLogger.log_sample [msg/s]':46s} {w['quadlink_msg_s']:,.0f}")
     print(f"{'mcap-python Writer, pre-encoded [msg/s]':46s} {w['mcap_python_preencoded_msg_s']:,.0f}")
     print(f"{'bytes per message (lz4)':46s} {w['bytes_per_msg']:.0f}")
-    if "overhead_pct" in c:
-        print(f"{'closed loop wall, no log / log [s]':46s} {c['wall_no_log_s']:.2f} / {c['wall_log_s']:.2f} "
-              f"({c['sim_s']:.0f} sim s, {c['realtime_factor_no_log']:.1f}x real time)")
-        print(f"{'logging overhead, wall / CPU time [%]':46s} {c['overhead_pct']:.1f} / {c['cpu_overhead_pct']:.1f}  "
-              f"({c['msg_per_sim_s']:.0f} msg per sim s)")
+    if "inproc" in c:
+        print(f"{'closed loop wall / CPU, no log [s]':46s} {c['wall_no_log_s']:.2f} / {c['cpu_no_log_s']:.2f} "
+              f"({c['sim_s']:.0f} sim s, {c['realtime_factor_no_log']:.1f}x real time, "
+              f"{c['msg_per_sim_s']:.0f} msg/sim s)")
+        for m in ("inproc", "process"):
+            x = c[m]
+            print(f"{'logging overhead ' + m + ': wall / CPU / +writer [%]':46s} {x['overhead_pct']:.1f} / "
+                  f"{x['cpu_overhead_pct']:.1f} / {x['total_cpu_overhead_pct']:.1f}")
+        print(f"{'machine':46s} {c['free_cores_hint']}")
     else:
         print(f"closed loop: {c['mode']}")
     if r:
-        print(f"{'replay --check speed [x real time]':46s} {r['replay_speed_x']:.1f} (ok={r['replay_ok']})")
+        print(f"{'replay --check loop speed [x real time]':46s} {r['replay_speed_x']:.1f} (ok={r['replay_ok']}, "
+              f"{r['replay_log_s']:.0f} s log)")
+        print(f"{'replay end to end (read+run+check), by CPU [x]':46s} {r['end_to_end_speed_x_cpu']:.1f}")
     print(json.dumps(res))
     return 0
 

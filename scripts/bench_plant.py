@@ -4,6 +4,8 @@ Measures
   * plant only (compiled steps, no recording),
   * batch path: ``Plant.simulate`` (truth recorded at the fastest sensor's rate) + ``SensorSuite.sample_batch``,
   * per-event path: step to each sensor time (``suite.next_time_s``), ``Plant.truth()``, ``suite.poll()``,
+    also as CPU µs per sensor event (one per IMU sample: every sensor's grid is on the IMU's), the closed
+    loop's plant + sensor share (``quadlink sim`` adds estimator and controller),
   * RotorPy (optional ``bench`` extra) vehicle + IMU per step at 1 kHz and 100 Hz (null when absent).
 The scenario is a hover 20 m up in a 3 m/s wind with Dryden turbulence and a gust (everything switched on).
 
@@ -126,7 +128,7 @@ def bench_per_event(duration_s: float, repeats: int) -> tuple[float | None, dict
     def run():
         p.reset(x0, cmd_us=hover_us)
         suite = _suite(af)
-        n = 0
+        n = events = 0
         while True:
             t_next = suite.next_time_s
             if t_next > duration_s:
@@ -134,10 +136,14 @@ def bench_per_event(duration_s: float, repeats: int) -> tuple[float | None, dict
             p.advance_to(t_next)
             p.set_command(hover_us)
             n += len(suite.poll(p.truth()))
+            events += 1
         counts["samples"] = n
+        counts["events"] = events
 
     run()  # warm up
     f = duration_s / _best(run, repeats, "per_event")
+    counts["us_per_event_cpu"] = CPU["per_event"] / counts["events"] * 1e6
+    counts["us_per_event_wall"] = duration_s / f / counts["events"] * 1e6
     CPU["per_event"] = duration_s / CPU["per_event"]
     return f, counts
 
@@ -201,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
         print("# batch: truth recorded at {} Hz; samples per run: ".format(counts.pop("record_hz"))
               + ", ".join(f"{k}={v}" for k, v in counts.items()))
     if ev_counts:
-        print(f"# per-event samples per run: {ev_counts['samples']}")
+        print(f"# per-event samples per run: {ev_counts['samples']} in {ev_counts['events']} sensor events; "
+              f"advance_to + set_command + truth() + poll(): {ev_counts['us_per_event_cpu']:.1f} µs CPU "
+              f"({ev_counts['us_per_event_wall']:.1f} µs wall) per sensor event")
 
     def r(v):
         return None if v is None else round(v, 2)
@@ -215,6 +223,8 @@ def main(argv: list[str] | None = None) -> int:
         "rotorpy_realtime_factor_100hz": r(rp_100),
         "plant_realtime_factor_cpu": r(CPU.get("batch") if batch is not None else None),
         "plant_realtime_factor_per_event_cpu": r(CPU.get("per_event") if per_event is not None else None),
+        "per_event_us_per_sensor_event_cpu": r(ev_counts.get("us_per_event_cpu")),
+        "per_event_us_per_sensor_event_wall": r(ev_counts.get("us_per_event_wall")),
         "physics_hz": PHYSICS_HZ,
     }))
     return 0

@@ -413,7 +413,7 @@ def simulate(n_rec: int, steps_per_rec: int, cmds: np.ndarray, st: np.ndarray, b
 
 # ------------------------------------------------------------------------ packed entry points (per-event path)
 # One float buffer + one layout vector instead of a dozen arrays: a compiled call's dispatch cost grows with
-# its argument count, and the per-event path makes two calls per sensor event.
+# its argument count. The per-event path makes one call per sensor event (``advance_packed``: steps + truth row).
 @njit(cache=True)
 def unpack(buf: np.ndarray, lay: np.ndarray):
     """Views (st, bp, mp, rot, cmdbuf, wconst, gusts, ttab, ev, wk, R) into the packed buffer."""
@@ -433,13 +433,32 @@ def unpack(buf: np.ndarray, lay: np.ndarray):
 
 
 @njit(cache=True)
-def run_steps_packed(n_steps: int, buf: np.ndarray, lay: np.ndarray, rng: np.ndarray) -> None:
-    st, bp, mp, rot, cmdbuf, wconst, gusts, ttab, ev, wk, R = unpack(buf, lay)
-    for _ in range(n_steps):
-        step_once(st, bp, mp, rot, cmdbuf, wconst, gusts, ttab, rng, ev, wk, R)
-
-
-@njit(cache=True)
 def truth_row_packed(buf: np.ndarray, lay: np.ndarray, out: np.ndarray) -> None:
     st, bp, mp, rot, cmdbuf, wconst, gusts, ttab, ev, wk, R = unpack(buf, lay)
     truth_row(st, bp, mp, rot, wconst, gusts, ttab, wk, R, out, 0)
+
+
+@njit(cache=True)
+def advance_packed(n_steps: int, buf: np.ndarray, lay: np.ndarray, rng: np.ndarray, row: np.ndarray) -> int:
+    """Per-event path in one compiled call: ``n_steps`` steps, then the truth row into ``row`` (1, R_F + n).
+
+    Returns 2 × (events written) + (1 if in ground contact): the Python side needs no other array read.
+    """
+    st, bp, mp, rot, cmdbuf, wconst, gusts, ttab, ev, wk, R = unpack(buf, lay)
+    for _ in range(n_steps):
+        step_once(st, bp, mp, rot, cmdbuf, wconst, gusts, ttab, rng, ev, wk, R)
+    truth_row(st, bp, mp, rot, wconst, gusts, ttab, wk, R, row, 0)
+    return 2 * int(st[ST_NEV]) + (1 if st[ST_MODE] != 0.0 else 0)
+
+
+@njit(cache=True)
+def set_command_packed(buf: np.ndarray, lay: np.ndarray, cmd: np.ndarray) -> bool:
+    """Write the ESC command (n,) into the state; False (nothing written) if any entry is not finite."""
+    n = lay[12]
+    o = lay[0] + ST_F + n
+    for i in range(n):
+        if not math.isfinite(cmd[i]):
+            return False
+    for i in range(n):
+        buf[o + i] = cmd[i]
+    return True

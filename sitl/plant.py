@@ -36,6 +36,48 @@ from sitl.samples import TruthBatch, TruthState
 LEVEL_TIME_CONSTANT_S = 0.05  # roll/pitch settling on the landing gear
 TIP_OVER_TILT_RAD = math.pi / 2  # touchdown tilt beyond which the vehicle tips over
 EVENT_CAPACITY = 4096  # events buffered per compiled call
+_F8 = np.dtype(np.float64)
+
+
+def _slot_setters(cls: type) -> tuple | None:
+    """The slot descriptors' setters of a frozen slots dataclass in field order, or None if it has no slots."""
+    names = getattr(cls, "__slots__", None)
+    if not names or getattr(cls, "__post_init__", None) is not None:
+        return None
+    return tuple(getattr(cls, n).__set__ for n in names)
+
+
+_TS_SET = _slot_setters(TruthState)
+if _TS_SET is not None and TruthState.__slots__ != ("time_s", "state", "quat_wxyz", "vel_ned_m_s", "accel_ned_m_s2",
+                                                    "specific_force_frd_m_s2", "motor_thrust_n", "wind_ned_m_s",
+                                                    "on_ground"):
+    _TS_SET = None
+
+
+def _truth_state(t: float, o: np.ndarray, on_ground: bool) -> TruthState:
+    """TruthState from a record row ``o`` (its fields are views of it), built like its ``__init__`` does.
+
+    The frozen dataclass' ``__init__`` sets each field with ``object.__setattr__``; setting the slots
+    directly gives the same object at half the cost (the per-event path builds one per sensor event).
+    """
+    if _TS_SET is None:
+        return TruthState(t, o[K.R_X:K.R_Q], o[K.R_Q:K.R_VN], o[K.R_VN:K.R_ACC], o[K.R_ACC:K.R_SF],
+                          o[K.R_SF:K.R_WIND], o[K.R_F:], o[K.R_WIND:K.R_GND], on_ground)
+    s_t, s_x, s_q, s_vn, s_acc, s_sf, s_f, s_w, s_g = _TS_SET
+    ts = object.__new__(TruthState)
+    s_t(ts, t)
+    s_x(ts, o[1:13])  # K.R_X:K.R_Q (literal slices: cheaper than attribute lookups)
+    s_q(ts, o[13:17])  # K.R_Q:K.R_VN
+    s_vn(ts, o[17:20])  # K.R_VN:K.R_ACC
+    s_acc(ts, o[20:23])  # K.R_ACC:K.R_SF
+    s_sf(ts, o[23:26])  # K.R_SF:K.R_WIND
+    s_f(ts, o[30:])  # K.R_F:
+    s_w(ts, o[26:29])  # K.R_WIND:K.R_GND
+    s_g(ts, on_ground)
+    return ts
+
+
+assert (K.R_X, K.R_Q, K.R_VN, K.R_ACC, K.R_SF, K.R_WIND, K.R_GND, K.R_F) == (1, 13, 17, 20, 23, 26, 29, 30)
 
 
 class Plant:
@@ -60,6 +102,13 @@ class Plant:
         self._wk = np.zeros(work_size(self.n_rotors))
         self._R = np.zeros((3, 3))
         self._rng = np.zeros(1, dtype=np.uint64)
+        self._row2 = np.zeros((1, K.R_F + self.n_rotors))  # truth row written by the per-event kernel
+        self._row = self._row2[0]
+        self._row_ok = False  # _row holds the truth at the current time
+        self._row_gnd = False
+        self._cmd_shape = (self.n_rotors,)
+        self._nstep = 0  # physics steps since reset (== _st[ST_STEP]); time = _nstep * dt_s
+        self._t = 0.0
         self._events: list[dict] = []
         self._dropped_events = 0
         self.wind = wind if wind is not None else Wind()
@@ -102,9 +151,11 @@ class Plant:
             setattr(self, name, self._buf[start:start + a.size].reshape(a.shape))
         self._lay = np.array([*ends, self.n_rotors, self._cmdbuf.shape[0], self._gusts.shape[0],
                               self._ev.shape[0]], dtype=np.int64)
+        self._row_ok = False
 
     def _pack_wind(self) -> None:
         w = self.wind
+        self._row_ok = False
         self._wconst = np.asarray(w.constant_ned_m_s, dtype=float).copy()
         self._gusts = w.gust_table()
         if w.turbulence is not None:
@@ -162,6 +213,9 @@ class Plant:
         self._init_turbulence()
         self._events = []
         self._dropped_events = 0
+        self._nstep = 0
+        self._t = 0.0
+        self._row_ok = False
 
     def _check_cmd(self, cmd_us: np.ndarray) -> np.ndarray:
         c = np.asarray(cmd_us, dtype=float)
@@ -174,21 +228,37 @@ class Plant:
     # ------------------------------------------------------------------ per-event path
     def set_command(self, cmd_us: np.ndarray) -> None:
         """ESC command per rotor [µs] from now on (clamped to the motor's range by the model)."""
+        if type(cmd_us) is np.ndarray and cmd_us.dtype is _F8 and cmd_us.shape == self._cmd_shape:
+            if K.set_command_packed(self._buf, self._lay, cmd_us):  # fast path: checked and written compiled
+                return
+            raise ValueError("cmd_us must be finite")
         n = self.n_rotors
         self._st[K.ST_F + n:K.ST_F + 2 * n] = self._check_cmd(cmd_us)
 
     def step(self, n: int = 1) -> None:
-        """Run ``n`` physics steps in one compiled call."""
+        """Run ``n`` physics steps in one compiled call (which also leaves the truth row for ``truth()``)."""
         if n <= 0:
             return
-        K.run_steps_packed(int(n), self._buf, self._lay, self._rng)
-        if self._st[K.ST_NEV]:
+        n = int(n)
+        code = K.advance_packed(n, self._buf, self._lay, self._rng, self._row2)
+        self._nstep += n
+        self._t = self._nstep * self.dt_s
+        self._row_ok = True
+        self._row_gnd = code & 1 == 1
+        if code > 1:
             self._drain_events()
 
     def advance_to(self, t_s: float) -> None:
         """Step until the plant time reaches ``t_s`` (to the nearest physics step; never backwards)."""
-        n = int(math.floor((t_s - self.time_s) * self.physics_hz + 1e-6))
-        self.step(n)
+        n = math.floor((t_s - self._t) * self.physics_hz + 1e-6)
+        if n > 0:  # the body of step(), inlined: this is the per-event path
+            code = K.advance_packed(n, self._buf, self._lay, self._rng, self._row2)
+            self._nstep += n
+            self._t = self._nstep * self.dt_s
+            self._row_ok = True
+            self._row_gnd = code & 1 == 1
+            if code > 1:
+                self._drain_events()
 
     def _drain_events(self) -> None:
         k = int(self._st[K.ST_NEV])
@@ -198,19 +268,31 @@ class Plant:
         self._dropped_events += int(self._st[K.ST_NDROP])
         self._st[K.ST_NDROP] = 0
 
-    def _truth_row(self) -> np.ndarray:
-        out = np.empty((1, K.R_F + self.n_rotors))
-        K.truth_row_packed(self._buf, self._lay, out)
-        return out[0]
-
     def truth(self) -> TruthState:
-        """Ground truth now (TruthState; its arrays are fresh, never overwritten by later steps)."""
-        o = self._truth_row()
-        return TruthState(
-            time_s=float(o[K.R_T]), state=o[K.R_X:K.R_Q], quat_wxyz=o[K.R_Q:K.R_VN], vel_ned_m_s=o[K.R_VN:K.R_ACC],
-            accel_ned_m_s2=o[K.R_ACC:K.R_SF], specific_force_frd_m_s2=o[K.R_SF:K.R_WIND],
-            motor_thrust_n=o[K.R_F:], wind_ned_m_s=o[K.R_WIND:K.R_GND], on_ground=bool(o[K.R_GND]),
-        )
+        """Ground truth now (TruthState; its arrays are views of one fresh row, never overwritten later).
+
+        The row was written by the compiled call that made the last steps; it is computed here only when
+        something else changed the plant since (reset, wind, batch run).
+        """
+        if not self._row_ok:
+            K.truth_row_packed(self._buf, self._lay, self._row2)
+            self._row_ok = True
+            self._row_gnd = bool(self._row[K.R_GND])
+        o = self._row.copy()
+        if _TS_SET is None:
+            return _truth_state(self._t, o, self._row_gnd)
+        s_t, s_x, s_q, s_vn, s_acc, s_sf, s_f, s_w, s_g = _TS_SET  # _truth_state, inlined (per-event path)
+        ts = object.__new__(TruthState)
+        s_t(ts, self._t)
+        s_x(ts, o[1:13])
+        s_q(ts, o[13:17])
+        s_vn(ts, o[17:20])
+        s_acc(ts, o[20:23])
+        s_sf(ts, o[23:26])
+        s_f(ts, o[30:])
+        s_w(ts, o[26:29])
+        s_g(ts, self._row_gnd)
+        return ts
 
     # ------------------------------------------------------------------ batch path
     def simulate(self, duration_s: float, cmd_us: np.ndarray, record_hz: float = 1000.0) -> TruthBatch:
@@ -236,6 +318,9 @@ class Plant:
         out = np.empty((n_rec, K.R_F + self.n_rotors))
         K.simulate(n_rec, steps, np.ascontiguousarray(cmds), self._st, self._bp, self._mp, self._rot, self._cmdbuf,
                    self._wconst, self._gusts, self._ttab, self._rng, self._ev, self._wk, self._R, out)
+        self._nstep = int(self._st[K.ST_STEP])
+        self._t = self._nstep * self.dt_s
+        self._row_ok = False
         if self._st[K.ST_NEV]:
             self._drain_events()
 
@@ -252,7 +337,8 @@ class Plant:
     # ------------------------------------------------------------------ properties
     @property
     def time_s(self) -> float:
-        return float(self._st[K.ST_STEP]) * self.dt_s
+        """Plant time [s] = physics steps since reset × dt_s (the kernel's own clock, kept as a float here)."""
+        return self._t
 
     @property
     def state(self) -> np.ndarray:

@@ -10,9 +10,11 @@
   multirotor sees thrust + rotor drag, not gravity); ``"gravity"`` the gravity-direction model with R
   inflated when | |f| - g | is large. Rangefinder: tilt-compensated height h = r·cosφ·cosθ (valid
   samples only). Barometer: pressure altitude = -p_d + b_baro. Magnetometer: tilt-compensated heading.
-  GPS: NED position (flat earth around the first fix) and velocity. The drag model acts on the
-  air-relative velocity v - w with a horizontal wind state w (observable with GPS; without GPS the
-  velocity is in effect air-relative).
+  GPS: NED position (flat earth around the first fix) and velocity. External position (``PositionSample``:
+  motion capture, MAVLink VISION_POSITION_ESTIMATE / ODOMETRY): NED position in the estimator's own frame,
+  σ from the sample. The drag model acts on the
+  air-relative velocity v - w with a horizontal wind state w (observable with GPS or external position;
+  without them the velocity is in effect air-relative).
 * Initialization from the mean specific force over the first ``init_time_s`` with seed 000's tilt
   formulas (``tilt.tilt_from_accel``); the gyro bias is seeded from the mean gyro when at rest.
 * Bad input never reaches the state: NaN samples are dropped and counted, IMU spikes (magnitude jumps)
@@ -31,12 +33,15 @@ from quadlink.estimation.config import EkfConfig
 from quadlink.estimation.lpf import LowPassFilter
 from quadlink.estimation.tilt import heading_from_mag, range_is_usable, tilt_from_accel
 from quadlink.samples import BaroSample, GpsSample, ImuSample, MagSample, RangeSample, StateEstimate
+from sitl.mocap import PositionSample
 from sitl.rotations import euler_to_quat
 
 ERR_NAMES = K.ERR_NAMES
 EARTH_RADIUS_M = 6378137.0
 _SENSORS = ("accel", "range", "baro", "mag", "gps")
 _F64 = np.dtype(np.float64)
+POSITION_TIMEOUT_S = 0.5  # pos_ned_m is reported within this time after an external-position fusion
+POSITION_SIGMA_MIN_M = 1.0e-4  # floor of a PositionSample's claimed σ (a 0 or tiny σ would make P singular)
 
 
 def default_drag_coefficient(airframe=None) -> float:
@@ -133,6 +138,8 @@ class Ekf:
         self._height_init = False
         self._gps_origin: tuple[float, float, float, float] | None = None
         self._t_gps = -math.inf
+        self._t_pos = -math.inf  # last external-position (PositionSample) fusion
+        self._pos_init = False
         self._wind_on = False
         self._consec = dict.fromkeys(_SENSORS, 0)
         self._bufs: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
@@ -260,7 +267,7 @@ class Ekf:
         if st == 1:
             return
         self._t = t
-        if self._wind_on and t - self._t_gps > self.config.gps_timeout_s:
+        if self._wind_on and t - max(self._t_gps, self._t_pos) > self.config.gps_timeout_s:
             self._wind_on = False
             self._prm[K.PWRW] = 0.0
         if st == 2:
@@ -432,8 +439,49 @@ class Ekf:
                 self._prm[K.PWRW] = self.config.wind_rw_m_s_rthz
         return ok
 
+    def correct_position(self, s: PositionSample) -> bool:
+        """External NED position (mocap / vision): y = p + n, n ~ N(0, σ²·I), σ = ``s.sigma_m`` (floored).
+
+        The first sample sets the horizontal position (unobserved until then) and opens the wind states,
+        as the first GPS fix does; persistent rejections reset the position (``gate_reset_count``).
+        Positions are in the estimator's NED frame (the mocap origin); do not mix with GPS (own origin).
+        """
+        if "position" not in self._rejected:
+            self._rejected["position"] = 0
+            self._dropped["position_nan"] = 0
+            self._consec["position"] = 0
+        pos = np.asarray(s.pos_ned_m, dtype=float).reshape(3)
+        sig = float(s.sigma_m)
+        if not (np.all(np.isfinite(pos)) and math.isfinite(sig) and sig >= 0.0 and math.isfinite(float(s.time_s))):
+            self._dropped["position_nan"] += 1
+            return False
+        sig = max(sig, POSITION_SIGMA_MIN_M)
+        if not self._pos_init:
+            self._pos_init = True
+            if self.config.estimate_wind:
+                for k in (K.EW, K.EW + 1):
+                    self.P[k, k] = max(self.P[k, k], self.config.init_wind_sigma_m_s ** 2)
+            if self._gps_origin is None:  # horizontal position never observed: take the first fix
+                self._reset_states([K.EP, K.EP + 1], [float(pos[0]), float(pos[1])], [sig * sig] * 2)
+        innov, H, Rm = self._buffers("position", 3)
+        for k in range(3):
+            innov[k] = pos[k] - self.xs[K.XP + k]
+            H[k, K.EP + k] = 1.0
+            Rm[k, k] = sig * sig
+        if self._reset_due("position"):
+            self._reset_states([K.EP, K.EP + 1, K.EP + 2], [float(v) for v in pos], [sig * sig] * 3)
+            self._t_pos = self._t
+            return True
+        ok = self._fuse("position", innov, H, Rm)
+        if ok:
+            self._t_pos = self._t
+            if self.config.estimate_wind and not self._wind_on:
+                self._wind_on = True
+                self._prm[K.PWRW] = self.config.wind_rw_m_s_rthz
+        return ok
+
     def correct(self, sample) -> StateEstimate:
-        """Fuse one Range/Baro/Mag/Gps sample (an ImuSample is predicted); returns the estimate after it."""
+        """Fuse one Range/Baro/Mag/Gps/Position sample (an ImuSample is predicted); returns the estimate after it."""
         self._correct(sample)
         return self.estimate()
 
@@ -441,7 +489,7 @@ class Ekf:
         if isinstance(sample, ImuSample):
             self.predict(sample)
             return True
-        if not isinstance(sample, (RangeSample, BaroSample, MagSample, GpsSample)):
+        if not isinstance(sample, (RangeSample, BaroSample, MagSample, GpsSample, PositionSample)):
             raise TypeError(f"Ekf cannot use a {type(sample).__name__}")
         if not self._initialized:
             return False
@@ -452,6 +500,8 @@ class Ekf:
                 return self.correct_baro(sample)
             if isinstance(sample, MagSample):
                 return self.correct_mag(sample)
+            if isinstance(sample, PositionSample):
+                return self.correct_position(sample)
             return self.correct_gps(sample)
         except (TypeError, ValueError, IndexError):  # malformed fields (wrong shape, not numbers)
             self._dropped["malformed"] += 1
@@ -487,7 +537,8 @@ class Ekf:
 
         ``euler_rad`` from the quaternion; ``rates_frd_rad_s`` the bias-corrected gyro (Beard eq. 45 LPF if
         ``rate_lpf_cutoff_hz`` > 0); ``pos_ned_m`` N/E are NaN unless GPS was fused within ``gps_timeout_s``
-        (D is p_d); ``vel_ned_m_s`` N/E are reported in drag mode (air-relative without GPS) or with GPS;
+        or an external position within ``POSITION_TIMEOUT_S`` (D is p_d); ``vel_ned_m_s`` N/E are reported in
+        drag mode (air-relative without GPS) or with GPS/external position;
         ``cov_diag`` in ``ERR_NAMES`` order (attitude entries: body-frame error angles [rad²]);
         ``nis``/``innovations`` the last value per sensor; ``rejected`` gated counts per sensor plus
         dropped samples by reason; ``healthy`` False before initialization, on non-finite values, or
@@ -500,7 +551,7 @@ class Ekf:
         cov = O[6:6 + K.NE]
         healthy = (self._initialized and finite
                    and max(O[6 + K.ETH], O[6 + K.ETH + 1]) < c.health_att_sigma_max_rad ** 2)
-        gps_recent = (self._t - self._t_gps) <= c.gps_timeout_s
+        gps_recent = (self._t - self._t_gps) <= c.gps_timeout_s or (self._t - self._t_pos) <= POSITION_TIMEOUT_S
         if not (gps_recent or self._drag_mode):
             X[K.XV:K.XV + 2] = np.nan
         if not gps_recent:

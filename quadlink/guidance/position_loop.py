@@ -15,7 +15,11 @@ pair (φᶜ, θᶜ) then reproduces (u_x, u_y) exactly at the commanded attitude
 The height is left to the inner height loop (LQR with integral action), which receives the position
 setpoint's down component; the thrust of eq. 66 is reported for logging and for controllers that
 take a thrust command. Gains by successive loop closure (Beard §7.2): the outer loop's natural
-frequency is kept well below the attitude loop's (default ω_n = 1.2 rad/s, ζ = 0.9).
+frequency is kept well below the attitude loop's: the LQR's roll/pitch poles lie at 20-38 rad/s, so the
+default ω_n = 2.0 rad/s (ζ = 0.9) keeps a bandwidth separation of ≥ 10 (the usual rule for successive
+loop closure is 5-10; the seed gives no number).
+Tuned on the ``position-hold`` and ``waypoints`` scenarios of ``quadlink sim`` (ω_n 1.2 -> 2.0 cut the
+gust deviation from 0.46 m to 0.25 m and the square's RMS tracking error from 0.23 m to 0.11 m).
 """
 
 from __future__ import annotations
@@ -34,9 +38,9 @@ G = 9.80665
 class PositionLoopGains:
     """PID gains on horizontal position (per axis) and the tilt limit of the commanded attitude."""
 
-    omega_n_rad_s: float = 1.2
+    omega_n_rad_s: float = 2.0
     zeta: float = 0.9
-    ki_per_s: float = 0.15
+    ki_per_s: float = 0.3
     max_tilt_deg: float = 20.0
     max_integral_m_s: float = 1.0
     kp_z: float = 4.0

@@ -10,6 +10,9 @@ Units on the wire (mavlink common.xml):
   DISTANCE_SENSOR            cm (uint16); signal_quality 1 = invalid, 0 = unknown, 100 = best
   HIL_GPS                    degE7, mm, cm/s, cdeg, eph/epv as DOP*100
   HIL_ACTUATOR_CONTROLS      controls[16] in -1..1 (motors 0..1)
+  VISION_POSITION_ESTIMATE   m, rad (local NED), µs; covariance: upper triangle of the 6x6 pose covariance
+  ODOMETRY                   m, quaternion w,x,y,z, m/s; frame_id LOCAL_NED / LOCAL_FRD (taken as NED) or
+                             LOCAL_FLU (converted); pose_covariance as above; quality -1 = invalid
 Functions that decode return None when a field is NaN/inf or out of its type's meaning; callers count it.
 """
 
@@ -21,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from sitl.mocap import PositionSample
+from sitl.rotations import euler_to_quat
 from sitl.samples import BaroSample, GpsSample, ImuSample, MagSample, RangeSample
 
 G0 = 9.80665
@@ -146,6 +151,110 @@ def gps_from_hil_gps(msg, *, time_s: float | None = None) -> GpsSample | None:
                      alt_m=vals[2], vel_ned_m_s=np.array([msg.vn, msg.ve, msg.vd], dtype=float) * CM_TO_M,
                      fix_type=int(msg.fix_type), eph_m=msg.eph * 0.01, epv_m=msg.epv * 0.01,
                      satellites=int(msg.satellites_visible))
+
+
+DEFAULT_POSITION_SIGMA_M = 0.01  # σ of an external position whose covariance is unknown (NaN / zero)
+_COV_DIAG = (0, 6, 11)  # x, y, z variances in the 21-element upper triangle of a 6x6 pose covariance
+_Q_X180 = np.array([0.0, 1.0, 0.0, 0.0])  # FLU <-> FRD/NED: 180 deg about x
+
+
+def _sigma_from_cov(cov, default_m: float) -> float:
+    """Per-axis position σ [m] from a MAVLink pose covariance (largest of the x, y, z variances)."""
+    try:
+        v = [float(cov[i]) for i in _COV_DIAG]
+    except (TypeError, IndexError, ValueError):
+        return default_m
+    if not all(math.isfinite(x) and x > 0 for x in v):
+        return default_m
+    return math.sqrt(max(v))
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def vision_position_from_mavlink(msg, *, time_s: float | None = None, source: str = "vision",
+                                 default_sigma_m: float = DEFAULT_POSITION_SIGMA_M) -> PositionSample | None:
+    """VISION_POSITION_ESTIMATE (local NED, m, rad) -> PositionSample with attitude; None if not finite.
+
+    σ from the covariance's x/y/z variances (``default_sigma_m`` when unknown: first element NaN).
+    """
+    if msg.get_type() != "VISION_POSITION_ESTIMATE":
+        raise ValueError(f"vision_position_from_mavlink: {msg.get_type()} is not VISION_POSITION_ESTIMATE")
+    pos = (msg.x, msg.y, msg.z)
+    if not _finite(*pos):
+        return None
+    q = euler_to_quat(msg.roll, msg.pitch, msg.yaw) if _finite(msg.roll, msg.pitch, msg.yaw) else None
+    return PositionSample(time_s=msg.usec * 1e-6 if time_s is None else time_s, pos_ned_m=np.array(pos, dtype=float),
+                          sigma_m=_sigma_from_cov(msg.covariance, default_sigma_m), source=source, quat_wxyz=q)
+
+
+def odometry_from_mavlink(msg, *, time_s: float | None = None, source: str = "odometry",
+                          default_sigma_m: float = DEFAULT_POSITION_SIGMA_M) -> PositionSample | None:
+    """ODOMETRY -> PositionSample (NED position, body->NED quaternion, NED velocity when given).
+
+    ``frame_id`` LOCAL_NED or LOCAL_FRD (a heading-aligned local frame: taken as NED) pass through;
+    LOCAL_FLU is rotated 180 deg about x (y and z flip; q -> q_x ⊗ q ⊗ q_x, body FLU -> FRD too).
+    Velocity: in ``child_frame_id`` — the pose frame (world) or BODY_FRD (rotated to NED with q); other
+    child frames leave it None. None for other pose frames, quality -1 (invalid) or non-finite position.
+    """
+    if msg.get_type() != "ODOMETRY":
+        raise ValueError(f"odometry_from_mavlink: {msg.get_type()} is not ODOMETRY")
+    frame = int(msg.frame_id)
+    if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD, mavlink.MAV_FRAME_LOCAL_FLU):
+        return None
+    if int(getattr(msg, "quality", 0)) == -1:
+        return None
+    pos = np.array((msg.x, msg.y, msg.z), dtype=float)
+    if not np.all(np.isfinite(pos)):
+        return None
+    q = np.array(msg.q, dtype=float)
+    qn = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else 0.0
+    q = q / qn if qn > 1e-6 else None
+    vel = np.array((msg.vx, msg.vy, msg.vz), dtype=float)
+    flu = frame == mavlink.MAV_FRAME_LOCAL_FLU
+    child = int(msg.child_frame_id)
+    if flu:
+        pos = pos * np.array([1.0, -1.0, -1.0])
+        if q is not None:
+            q = _quat_mul(_quat_mul(_Q_X180, q), _Q_X180)  # q_ned<-flu ⊗ q ⊗ q_flu<-frd
+            if q[0] < 0:
+                q = -q
+    if not np.all(np.isfinite(vel)):
+        vel_ned = None
+    elif child == frame:
+        vel_ned = vel * np.array([1.0, -1.0, -1.0]) if flu else vel
+    elif child == mavlink.MAV_FRAME_BODY_FRD and q is not None:
+        w, x, y, z = q
+        r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        vel_ned = r @ vel
+    else:
+        vel_ned = None
+    return PositionSample(time_s=msg.time_usec * 1e-6 if time_s is None else time_s, pos_ned_m=pos,
+                          sigma_m=_sigma_from_cov(msg.pose_covariance, default_sigma_m), source=source,
+                          quat_wxyz=q, vel_ned_m_s=vel_ned)
+
+
+def vision_position_from_sample(mav, s: PositionSample, *, time_usec: int | None = None):
+    """VISION_POSITION_ESTIMATE (id 102) from a PositionSample (attitude from its quaternion, else 0)."""
+    from sitl.rotations import quat_to_euler
+
+    e = quat_to_euler(np.asarray(s.quat_wxyz, dtype=float)) if s.quat_wxyz is not None else np.zeros(3)
+    cov = [float("nan")] + [0.0] * 20
+    if math.isfinite(s.sigma_m) and s.sigma_m > 0:
+        var = float(s.sigma_m) ** 2
+        cov = [0.0] * 21
+        for i in _COV_DIAG:
+            cov[i] = var
+    p = np.asarray(s.pos_ned_m, dtype=float)
+    return mav.vision_position_estimate_encode(clock_us(s.time_s) if time_usec is None else time_usec,
+                                               float(p[0]), float(p[1]), float(p[2]), float(e[0]), float(e[1]),
+                                               float(e[2]), cov)
 
 
 def motors_from_actuator_controls(msg, n_motors: int = 4) -> np.ndarray | None:

@@ -37,6 +37,7 @@ import numpy as np
 from quadlink import samples as qs
 from quadlink.log.reader import LogContents, LogError, read_log
 from quadlink.log.writer import encoder_for
+from sitl.mocap import PositionSample
 
 try:
     import orjson
@@ -52,6 +53,7 @@ TOPIC_TYPES: dict[str, type] = {
     "/sensors/mag": qs.MagSample, "/sensors/gps": qs.GpsSample, "/truth/state": qs.TruthState,
     "/estimate/state": qs.StateEstimate, "/control/setpoint": qs.Setpoint, "/control/wrench": qs.Wrench,
     "/motors/thrust": qs.MotorThrusts, "/motors/command": qs.EscCommand,
+    "/sensors/mocap": PositionSample,
 }
 CHECK_TOPICS = ("/estimate/state", "/control/wrench", "/motors/thrust", "/motors/command")
 
@@ -82,6 +84,32 @@ def _field_decoder(tp: Any):
 
 
 _DECODERS: dict[type, dict[str, Any]] = {}
+_FAST: dict[type, Any] = {}
+
+
+def _fast_decoder(cls: type, decs: dict[str, Any]) -> Any:
+    """``d -> cls(...)`` when ``d`` has exactly the dataclass's init fields (what the logger writes):
+    float fields inline, float arrays by one ``np.array(v, dtype=float)`` (None -> NaN, as ``_field_decoder``),
+    other fields through their decoder; None (use the generic path) for any other key set."""
+    hints = typing.get_type_hints(cls)
+    fields = [f for f in dataclasses.fields(cls) if f.init]
+    if len(fields) != len(dataclasses.fields(cls)):
+        return None
+    args = []
+    for f in fields:
+        tp = hints[f.name]
+        if tp is float:
+            args.append(f"(_nan if d[{f.name!r}] is None else float(d[{f.name!r}]))")
+        elif tp is np.ndarray:
+            args.append(f"(_z() if d[{f.name!r}] is None else _arr(d[{f.name!r}], dtype=float))")
+        else:
+            args.append(f"_decs[{f.name!r}](d[{f.name!r}])")
+    src = (f"def _dec(d):\n    if len(d) != {len(fields)}:\n        return None\n"
+           f"    try:\n        return _cls({', '.join(args)})\n    except (KeyError, TypeError, ValueError):\n"
+           f"        return None\n")
+    ns: dict[str, Any] = {"_cls": cls, "_nan": math.nan, "_arr": np.array, "_z": lambda: np.zeros(0), "_decs": decs}
+    exec(src, ns)  # noqa: S102 - generated from dataclass field names only
+    return ns["_dec"]
 
 
 def sample_from_dict(topic: str, d: dict) -> Any:
@@ -94,6 +122,12 @@ def sample_from_dict(topic: str, d: dict) -> Any:
         hints = typing.get_type_hints(cls)
         decs = {f.name: _field_decoder(hints[f.name]) for f in dataclasses.fields(cls)}
         _DECODERS[cls] = decs
+        _FAST[cls] = _fast_decoder(cls, decs)
+    fast = _FAST[cls]
+    if fast is not None:
+        out = fast(d)
+        if out is not None:
+            return out
     kw = {k: dec(d[k]) for k, dec in decs.items() if k in d}
     try:
         return cls(**kw)
@@ -337,6 +371,7 @@ def replay_log(path: str | Path, *, check: bool = True, tolerance: float = 1e-9,
             raise LogError(f"--out {out_conn}: cannot open ({exc})") from None
         if speed is None:
             speed = 1.0
+    stage = type(pipeline) is StagePipeline
     t_first = min((t for _tp, t, _m in messages), default=0.0)
     t_last = max((t for _tp, t, _m in messages), default=0.0)
     wall0 = time.perf_counter()
@@ -352,6 +387,8 @@ def replay_log(path: str | Path, *, check: bool = True, tolerance: float = 1e-9,
             recorded[topic].setdefault(round(t * 1e9), []).append(msg)
         if i in mav_inputs:
             feeds = mav_inputs[i]
+        elif topic == "/estimate/state" and stage:  # StagePipeline does not read the recorded estimate
+            feeds = [(topic, None)]
         elif topic in ("/estimate/state", "/control/setpoint") or (has_sensors and topic.startswith("/sensors/")):
             sample = sample_from_dict(topic, msg)
             feeds = [(topic, sample)] if sample is not None else []

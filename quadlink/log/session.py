@@ -3,17 +3,20 @@
 Records in the ``quadlink`` metadata: airframe name, estimator/controller names and their full
 configurations (the gains, as JSON), control and physics rates, seed, scenario and its arm time, the
 command line and versions; attaches the airframe TOML (``airframe.toml``) and its motor model
-(``motor_model.json``). Installs the SIGINT/SIGTERM handlers that finish the file.
+(``motor_model.json``). Installs the SIGINT/SIGTERM handlers that finish the file. Optionally writes from a
+separate process (``use_process_writer``).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from quadlink.log.procwriter import ProcessLogger
 from quadlink.log.writer import McapLogger, install_signal_finish
 
 
@@ -68,10 +71,29 @@ def sim_metadata(airframe: Any, args: Any) -> tuple[dict[str, Any], dict[str, by
     return meta, atts
 
 
-def open_sim_logger(path: str | Path, *, airframe: Any, args: Any, signals: bool = True, **kw: Any) -> McapLogger:
-    """The logger ``quadlink sim --log`` writes to (signal handlers installed when ``signals``)."""
+def use_process_writer() -> bool:
+    """Default of ``open_sim_logger(process=None)``: the writer process only with ``QUADLINK_LOG_PROCESS=1``.
+
+    Off by default: it lowers the loop's own CPU overhead (~40 % -> ~20 % in scripts/bench_log.py) but adds
+    a writer's CPU on the other core, so run time drops only when a core is free (not on a busy CI box)."""
+    return os.environ.get("QUADLINK_LOG_PROCESS", "").strip() == "1"
+
+
+def open_sim_logger(path: str | Path, *, airframe: Any, args: Any, signals: bool = True, process: bool | None = None,
+                    **kw: Any) -> McapLogger | ProcessLogger:
+    """The logger ``quadlink sim --log`` writes to (signal handlers installed when ``signals``).
+
+    ``process`` (default ``use_process_writer()``): encode and write in a writer process
+    (``quadlink.log.procwriter``; same file), leaving a list append + column packing in the closed loop.
+    """
     meta, atts = sim_metadata(airframe, args)
-    lg = McapLogger(path, metadata=meta, attachments=atts, **kw)
+    if process is None:
+        process = use_process_writer()
+    lg: McapLogger | ProcessLogger
+    if process:
+        lg = ProcessLogger(path, metadata=meta, attachments=atts, **kw)
+    else:
+        lg = McapLogger(path, metadata=meta, attachments=atts, **kw)
     if signals:
         try:
             install_signal_finish(lg)

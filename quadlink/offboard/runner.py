@@ -11,6 +11,13 @@ latest IMU time, because vehicles stamp the two with different clocks); the cont
 ``rate_hz`` on that clock (every IMU sample when the IMU is slower), so a lockstep simulation replays
 the same way at any wall speed.
 
+External position (motion capture, visual odometry): VISION_POSITION_ESTIMATE and ODOMETRY --convert-->
+PositionSample --estimator.update--> (stamped with the latest IMU time, like DISTANCE_SENSOR), accepted
+from any system except the target vehicle's autopilot component (its own ODOMETRY is its estimate, not
+a measurement) or only from ``position_sysids``; ``feed_position(sample)`` does the same in process.
+When the setpoint carries a horizontal position (``Setpoint.pos_ned_m``) and the estimate has one, the
+outer position loop (``quadlink.guidance.PositionLoop``, Beard eqs. 60-68) sets roll/pitch from it.
+
 Safety rules:
 - motors are commanded only while the vehicle reports itself armed AND in OFFBOARD; the runner arms
   only with ``arm=True`` (the operator's ``--arm``), otherwise it waits for the operator to arm;
@@ -34,6 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
+from quadlink.guidance.position_loop import PositionLoop
 from quadlink.link import convert, px4
 from quadlink.link.link import Link
 from quadlink.samples import Setpoint, StateEstimate, Wrench
@@ -58,6 +66,7 @@ class RunnerStats:
     control_steps: int = 0
     targets_sent: int = 0
     commands_sent: int = 0
+    position: int = 0
     acks: dict[str, int] = field(default_factory=dict)
 
 
@@ -78,7 +87,8 @@ class OffboardRunner:
                  clock: Callable[[], float] = time.monotonic,
                  on_event: Callable[[float, str, str], None] | None = None,
                  on_command: Callable[[float, object], None] | None = None,
-                 on_stage: Callable[[str, object], None] | None = None):
+                 on_stage: Callable[[str, object], None] | None = None,
+                 position_loop: PositionLoop | None = None, position_sysids: set[int] | None = None):
         if output not in ("actuator", "attitude-target"):
             raise ValueError(f"output must be 'actuator' or 'attitude-target', got {output!r}")
         if imu_message not in IMU_MSG_IDS:
@@ -96,6 +106,8 @@ class OffboardRunner:
             mixer = mixer or Mixer(airframe)
             motor_inverse = motor_inverse or MotorInverse(airframe)
         self.estimator, self.controller, self.mixer, self.motor_inverse = estimator, controller, mixer, motor_inverse
+        self.position_loop = position_loop if position_loop is not None else PositionLoop(rate_hz=rate_hz)
+        self.position_sysids = set(position_sysids) if position_sysids is not None else None
         self.setpoint = setpoint if setpoint is not None else Setpoint(time_s=0.0, pd_m=-1.0)
         self.rate_hz, self.imu_rate_hz, self.range_rate_hz = float(rate_hz), float(imu_rate_hz), float(range_rate_hz)
         self.imu_message = imu_message
@@ -215,6 +227,7 @@ class OffboardRunner:
             self._get_armed(now)
             if self.vehicle_armed and self.vehicle_offboard:
                 self.state = CONTROL
+                self.position_loop.reset()
                 self._was_armed = True
                 self.event("state", CONTROL)
         elif self.state == CONTROL:
@@ -245,7 +258,8 @@ class OffboardRunner:
                 "output": self.output, "imu": self.stats.imu, "range": self.stats.range,
                 "control_steps": self.stats.control_steps, "targets_sent": self.stats.targets_sent,
                 "non_finite": self.stats.non_finite, "commands_sent": self.stats.commands_sent,
-                "acks": dict(self.stats.acks), "last_motors": [float(x) for x in self.last_motors],
+                "acks": dict(self.stats.acks), "position": self.stats.position,
+                "last_motors": [float(x) for x in self.last_motors],
                 "height_m": (-e.pd_m if e is not None else None), "link": self.link.stats.as_dict()}
 
     # ------------------------------------------------------------------ startup
@@ -280,6 +294,8 @@ class OffboardRunner:
     def _handle(self, m) -> None:
         t = m.get_type()
         hdr = m.get_header()
+        if t in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
+            return self._on_position(m, hdr)
         if self.target_system is not None and hdr.srcSystem != self.target_system:
             return
         self._last_rx = self.clock()
@@ -338,6 +354,36 @@ class OffboardRunner:
         if est is not None:
             self.last_estimate = est
 
+    def _on_position(self, m, hdr) -> None:
+        if self.position_sysids is not None:
+            if hdr.srcSystem not in self.position_sysids:
+                return
+        elif hdr.srcSystem == self.target_system and hdr.srcComponent == M.MAV_COMP_ID_AUTOPILOT1:
+            return  # the vehicle's own estimate, not a measurement
+        if m.get_type() == "ODOMETRY":
+            s = convert.odometry_from_mavlink(m)
+        else:
+            s = convert.vision_position_from_mavlink(m)
+        if s is None:
+            self.stats.non_finite += 1
+            return
+        self.feed_position(s)
+
+    def feed_position(self, sample) -> None:
+        """A ``PositionSample`` to the estimator, on the IMU clock (ignored before the first IMU sample)."""
+        if not math.isfinite(self._imu_t):
+            return
+        sample = type(sample)(time_s=self._imu_t, pos_ned_m=sample.pos_ned_m, sigma_m=sample.sigma_m,
+                              source=sample.source, quat_wxyz=sample.quat_wxyz, vel_ned_m_s=sample.vel_ned_m_s)
+        self.stats.position += 1
+        try:
+            est = self.estimator.update(sample)
+        except TypeError:  # an estimator without position fusion: counted, never a crash
+            self.stats.non_finite += 1
+            return
+        if est is not None:
+            self.last_estimate = est
+
     # ------------------------------------------------------------------ control
     def _current_setpoint(self, t: float) -> Setpoint:
         return self.setpoint(t) if callable(self.setpoint) else self.setpoint
@@ -349,7 +395,7 @@ class OffboardRunner:
         tilt = math.acos(max(-1.0, min(1.0, math.cos(e[0]) * math.cos(e[1]))))
         if tilt > self.max_tilt_rad:
             return self._cut(f"tilt {math.degrees(tilt):.0f} deg > {math.degrees(self.max_tilt_rad):.0f} deg")
-        sp = self._current_setpoint(t)
+        sp = self.position_loop.update(est, self._current_setpoint(t))  # pass-through without a position
         w: Wrench = self.controller.update(est, sp)
         self.stats.control_steps += 1
         if self.output == "actuator":

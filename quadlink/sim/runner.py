@@ -5,6 +5,11 @@ to the next event — the earliest sensor sample or control tick — then feeds 
 estimator (IMU -> predict, others -> correct, Beard Algorithm 2) and, on a control tick, runs
 controller -> mixer -> motor-model inverse and sets the ESC command. The stages are the same objects
 that ``quadlink offboard`` wires to MAVLink and ``quadlink replay`` feeds from a log.
+
+Position scenarios (``Scenario.position_source`` "gps" or "mocap") add the outer loop of Beard §7
+(``quadlink.guidance.PositionLoop``, eqs. 60-68) between the scenario's setpoint and the controller, on
+the estimated position (never truth); "mocap" also polls a ``sitl.mocap.Mocap`` on the same clock and
+feeds its samples to the estimator (the suite then has no GPS: indoors).
 """
 
 from __future__ import annotations
@@ -18,13 +23,15 @@ import numpy as np
 
 from quadlink.control import Mixer, MotorInverse, make_controller
 from quadlink.estimation import make_estimator
+from quadlink.guidance.position_loop import PositionLoop
 from quadlink.samples import ImuSample, MotorThrusts, Setpoint, StateEstimate, Wrench
 from quadlink.sim.scenarios import Scenario
 from sitl.airframe import Airframe
 from sitl.environment import Gust, Wind
+from sitl.mocap import Mocap
 from sitl.plant import Plant
 from sitl.samples import EscCommand
-from sitl.sensors import SensorSuite
+from sitl.sensors import SENSOR_NAMES, SensorSuite
 
 RAD2DEG = 180.0 / math.pi
 
@@ -72,12 +79,21 @@ class ClosedLoop:
         self.truth_log_hz = truth_log_hz
         self.true_airframe = true_airframe or airframe.with_mass(airframe.mass_kg * scenario.mass_factor)
         self.plant = Plant(self.true_airframe, physics_hz=physics_hz, seed=seed, wind=self._wind())
-        self.sensors = SensorSuite(self.true_airframe, seed=seed, overrides=scenario.sensor_faults or None)
+        # indoors on motion capture there is no GPS fix (and each sensor has its own seeded streams, so
+        # leaving the GPS out changes no other sensor's samples)
+        no_gps = scenario.position_source == "mocap"
+        self.sensors = SensorSuite(self.true_airframe, seed=seed, overrides=scenario.sensor_faults or None,
+                                   enabled=set(SENSOR_NAMES) - {"gps"} if no_gps else None)
         self.estimator = make_estimator(estimator, airframe=airframe)
         self.controller = make_controller(controller, airframe, rate_hz=control_hz)
         self.mixer = Mixer(airframe)
         self.inverse = MotorInverse(airframe)
         self.idle_cmd_us = np.full(airframe.n_rotors, airframe.motor.pwm_min_us)
+        self.position_loop = PositionLoop(rate_hz=control_hz) if scenario.has_position_target else None
+        self.mocap = Mocap.from_table(scenario.mocap, seed=seed) if scenario.position_source == "mocap" else None
+        if self.mocap is not None and not hasattr(self.estimator, "correct_position"):
+            raise ValueError(f"position_source 'mocap' needs an estimator that fuses positions (ekf), "
+                             f"not {estimator!r}")
 
     def _wind(self) -> Wind:
         gusts = tuple(Gust(g.start_s, g.duration_s, tuple(g.amplitude_ned_m_s)) for g in self.scenario.gusts)
@@ -100,9 +116,12 @@ class ClosedLoop:
         next_ctrl = 0.0
         truth_every = max(1, int(round(self.control_hz / self.truth_log_hz)))
         latest: StateEstimate | None = None
+        mocap, pos_loop = self.mocap, self.position_loop
         wall0 = time.perf_counter()
         while tick < n_ticks:
             t_next = min(sensors.next_time_s, next_ctrl)
+            if mocap is not None:
+                t_next = min(t_next, mocap.next_time_s)
             plant.advance_to(t_next)
             if realtime:
                 lag = plant.time_s - (time.perf_counter() - wall0)
@@ -118,6 +137,13 @@ class ClosedLoop:
                         est.process(s)
                     if logger is not None:
                         logger.log_sample(_sensor_topic(s), s, s.time_s)
+            if mocap is not None and mocap.next_time_s <= plant.time_s + 1e-9:
+                if truth is None:
+                    truth = plant.truth()
+                for s in mocap.poll(truth):
+                    est.process(s)
+                    if logger is not None:
+                        logger.log_sample("/sensors/mocap", s, plant.time_s)  # delivery time (latency)
             if next_ctrl <= plant.time_s + 1e-9:
                 t = plant.time_s
                 if truth is None:
@@ -127,6 +153,11 @@ class ClosedLoop:
                 if not armed and t >= sc.arm_time_s and latest.healthy:
                     armed = True
                     ctrl.reset()
+                    if pos_loop is not None:
+                        pos_loop.reset()
+                sp_ref = sp
+                if armed and pos_loop is not None:
+                    sp = pos_loop.update(latest, sp)  # Beard eqs. 60-68: roll/pitch from the position error
                 if armed:
                     w = ctrl.update(latest, sp)
                     thrusts = mixer.allocate(w)
@@ -139,6 +170,8 @@ class ClosedLoop:
                     cmd_us = self.idle_cmd_us
                 plant.set_command(cmd_us)
                 rec.add(tick, t, truth, latest, sp, thrusts, cmd_us, armed)
+                if pos_loop is not None:
+                    rec.add_position(tick, sp_ref, latest)
                 if logger is not None:
                     if tick % truth_every == 0:
                         logger.log_sample("/truth/state", truth, t)
@@ -180,6 +213,7 @@ _TOPICS = {
     "BaroSample": "/sensors/baro",
     "MagSample": "/sensors/mag",
     "GpsSample": "/sensors/gps",
+    "PositionSample": "/sensors/mocap",
 }
 
 
@@ -200,6 +234,15 @@ class _Recorder:
         self.armed = np.zeros(n, dtype=bool)
         self.nis_range = np.full(n, np.nan)
         self.nis_accel = np.full(n, np.nan)
+        self.sp_pos: np.ndarray | None = None  # position scenarios: reference (N, E), estimate (N, E)
+        self.est_pos: np.ndarray | None = None
+
+    def add_position(self, i: int, sp: Setpoint, est: StateEstimate) -> None:
+        if self.sp_pos is None:
+            self.sp_pos = np.full((self.n, 2), np.nan)
+            self.est_pos = np.full((self.n, 2), np.nan)
+        self.sp_pos[i] = sp.pos_ned_m[:2]
+        self.est_pos[i] = est.pos_ned_m[:2]
 
     def add(self, i, t, truth, est: StateEstimate, sp: Setpoint, thr: MotorThrusts, cmd_us, armed):
         self.time_s[i] = t
@@ -233,6 +276,7 @@ class _Recorder:
             "armed": self.armed[:n],
             "nis_range": self.nis_range[:n],
             "nis_accel": self.nis_accel[:n],
+            **({} if self.sp_pos is None else {"setpoint_pos_ne_m": self.sp_pos[:n], "est_pos_ne_m": self.est_pos[:n]}),
         }
 
 
@@ -315,4 +359,45 @@ def compute_metrics(series: dict[str, np.ndarray], sc: Scenario, airframe: Airfr
     armed = series["armed"]
     out["saturation_fraction"] = float(np.mean(series["saturated"][armed])) if np.any(armed) else 0.0
     out["hard_landings"] = sum(1 for ev in plant.events if ev.get("type") == "hard_landing")
+    if "setpoint_pos_ne_m" in series:
+        out.update(position_metrics(series, sc))
+    return out
+
+
+def position_metrics(series: dict[str, np.ndarray], sc: Scenario) -> dict[str, Any]:
+    """Horizontal tracking of a position scenario: truth vs the reference, over the airborne part.
+
+    ``horizontal_rms_error_m`` / ``horizontal_max_error_m``; with gusts ``gust_max_deviation_m`` (from the
+    first gust's start to 3 s after the last one ends); with waypoints the closest approach to every corner
+    around the time the reference arrives there (``corner_min_distance_m``) and ``corners_reached`` (all
+    within ``corner_tolerance_m``); and the estimator's horizontal RMS error ``horizontal_estimate_rms_m``.
+    """
+    t = series["time_s"]
+    x = series["truth_state"]
+    ref = series["setpoint_pos_ne_m"]
+    err = np.hypot(x[:, 0] - ref[:, 0], x[:, 1] - ref[:, 1])
+    air = t >= sc.airborne_from_s
+    out: dict[str, Any] = {"position_source": sc.position_source}
+    if not np.any(air):
+        out.update(horizontal_rms_error_m=None, horizontal_max_error_m=None)
+        return out
+    out["horizontal_rms_error_m"] = float(np.sqrt(np.mean(err[air] ** 2)))
+    out["horizontal_max_error_m"] = float(np.max(err[air]))
+    est = series["est_pos_ne_m"][air]
+    est_err = np.hypot(est[:, 0] - x[air, 0], est[:, 1] - x[air, 1])
+    out["horizontal_estimate_rms_m"] = (float(np.sqrt(np.mean(est_err[np.isfinite(est_err)] ** 2)))
+                                        if np.any(np.isfinite(est_err)) else None)
+    out["horizontal_estimate_valid_fraction"] = float(np.mean(np.isfinite(est_err)))
+    if sc.gusts:
+        g0 = min(g.start_s for g in sc.gusts)
+        g1 = max(g.start_s + g.duration_s for g in sc.gusts) + 3.0
+        w = (t >= g0) & (t <= g1)
+        out["gust_max_deviation_m"] = float(np.max(err[w])) if np.any(w) else None
+    if sc.waypoints:
+        d = []
+        for c, tc in zip(sc.waypoints[1:], sc.corner_times_s(), strict=True):
+            w = (t >= tc - 1.0) & (t <= tc + sc.waypoint_dwell_s + 1.5)  # around the reference's arrival
+            d.append(float(np.min(np.hypot(x[w, 0] - c[0], x[w, 1] - c[1]))) if np.any(w) else float("inf"))
+        out["corner_min_distance_m"] = d
+        out["corners_reached"] = bool(all(v <= sc.corner_tolerance_m for v in d))
     return out

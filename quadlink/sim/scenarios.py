@@ -3,6 +3,12 @@
 Every scenario starts on the ground with the motors at minimum, arms at ``arm_time_s`` (after the
 estimator has initialized from the first accelerometer samples, seed 000), takes off with a smooth
 height ramp to 1 m and then does its own thing.
+
+Position scenarios (``position_source`` "gps" or "mocap") also give a horizontal target: a fixed point
+(``hold_position_ned_m``) or a moving reference along ``waypoints`` (straight legs flown with a trapezoidal
+speed profile: ``waypoint_accel_m_s2`` up to ``waypoint_speed_m_s``, a stop and ``waypoint_dwell_s`` at
+each corner), with the reference velocity as feed-forward; ``quadlink.guidance.PositionLoop`` (Beard
+eqs. 60-68) turns it into roll/pitch commands from the estimated position.
 """
 
 from __future__ import annotations
@@ -53,6 +59,33 @@ class Scenario:
     measure_roll_step: tuple[float, float, float] | None = None
     #: window (start_s, end_s) of the sustained-tilt phase, for the estimator metrics
     tilt_window_s: tuple[float, float] | None = None
+    #: where the estimator's horizontal position comes from: "none" (attitude setpoints only), the suite's
+    #: "gps", or a "mocap" system (``sitl.mocap``; the GPS is then not fused: indoors)
+    position_source: str = "none"
+    #: horizontal (north, east) target [m] held from take-off on
+    hold_position_ned_m: tuple[float, float] | None = None
+    #: corners (north, east) [m] of a path flown from ``waypoints_start_s`` (the first is the start point)
+    waypoints: tuple[tuple[float, float], ...] = ()
+    waypoints_start_s: float = 4.5
+    waypoint_speed_m_s: float = 1.0
+    waypoint_accel_m_s2: float = 1.0
+    waypoint_dwell_s: float = 0.5
+    #: a corner counts as reached when the true position came this close [m]
+    corner_tolerance_m: float = 0.3
+    #: ``sitl.mocap.MocapConfig`` overrides (rate_hz, pos_noise_m, latency_s, dropout_prob, outages_s, ...)
+    mocap: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.position_source not in ("none", "gps", "mocap"):
+            raise ValueError(f"position_source must be none, gps or mocap, got {self.position_source!r}")
+        if self.has_position_target and self.position_source == "none":
+            raise ValueError(f"scenario {self.name!r} has a position target but position_source 'none'")
+        if self.waypoints and min(self.waypoint_speed_m_s, self.waypoint_accel_m_s2) <= 0:
+            raise ValueError("waypoint_speed_m_s and waypoint_accel_m_s2 must be > 0")
+
+    @property
+    def has_position_target(self) -> bool:
+        return self.hold_position_ned_m is not None or bool(self.waypoints)
 
     @property
     def airborne_from_s(self) -> float:
@@ -76,7 +109,64 @@ class Scenario:
                 roll = s.roll_deg * DEG if s.roll_deg is not None else roll
                 pitch = s.pitch_deg * DEG if s.pitch_deg is not None else pitch
                 yaw = s.yaw_deg * DEG if s.yaw_deg is not None else yaw
-        return Setpoint(t_s, -h, roll, pitch, yaw, _NAN3, _ZERO3)
+        if not (self.hold_position_ned_m is not None or self.waypoints):
+            return Setpoint(t_s, -h, roll, pitch, yaw, _NAN3, _ZERO3)
+        (pn, pe), (vn, ve) = self.horizontal_reference(t_s)
+        return Setpoint(t_s, -h, roll, pitch, yaw, np.array([pn, pe, -h]), np.array([vn, ve, 0.0]))
+
+    def horizontal_reference(self, t_s: float) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Reference (north, east) position [m] and velocity [m/s] at ``t_s`` (hold point or path)."""
+        if not self.waypoints:
+            pn, pe = self.hold_position_ned_m if self.hold_position_ned_m is not None else (0.0, 0.0)
+            return (float(pn), float(pe)), (0.0, 0.0)
+        tau = t_s - self.waypoints_start_s
+        wps = self.waypoints
+        for a, b in zip(wps[:-1], wps[1:], strict=True):
+            length = math.hypot(b[0] - a[0], b[1] - a[1])
+            t_leg = _trapezoid_time(length, self.waypoint_speed_m_s, self.waypoint_accel_m_s2)
+            if tau < t_leg:
+                s, v = _trapezoid(max(tau, 0.0), length, self.waypoint_speed_m_s, self.waypoint_accel_m_s2)
+                ux, uy = ((b[0] - a[0]) / length, (b[1] - a[1]) / length) if length > 0 else (0.0, 0.0)
+                if tau < 0.0:
+                    v = 0.0
+                return (a[0] + s * ux, a[1] + s * uy), (v * ux, v * uy)
+            tau -= t_leg + self.waypoint_dwell_s
+            if tau < 0.0:  # dwelling at b
+                return (float(b[0]), float(b[1])), (0.0, 0.0)
+        return (float(wps[-1][0]), float(wps[-1][1])), (0.0, 0.0)
+
+    def corner_times_s(self) -> list[float]:
+        """When the reference arrives at each waypoint after the first."""
+        t = self.waypoints_start_s
+        out = []
+        for a, b in zip(self.waypoints[:-1], self.waypoints[1:], strict=True):
+            t += _trapezoid_time(math.hypot(b[0] - a[0], b[1] - a[1]), self.waypoint_speed_m_s,
+                                 self.waypoint_accel_m_s2)
+            out.append(t)
+            t += self.waypoint_dwell_s
+        return out
+
+
+def _trapezoid_time(length: float, v_max: float, a_max: float) -> float:
+    """Duration of a rest-to-rest move of ``length`` with speed and acceleration limits."""
+    if length * a_max >= v_max * v_max:
+        return length / v_max + v_max / a_max
+    return 2.0 * math.sqrt(length / a_max)
+
+
+def _trapezoid(t: float, length: float, v_max: float, a_max: float) -> tuple[float, float]:
+    """(distance, speed) at ``t`` of the rest-to-rest trapezoidal (or triangular) profile."""
+    v_peak = min(v_max, math.sqrt(length * a_max))
+    t_acc = v_peak / a_max
+    t_total = _trapezoid_time(length, v_max, a_max)
+    if t <= t_acc:
+        return 0.5 * a_max * t * t, a_max * t
+    if t >= t_total:
+        return length, 0.0
+    if t <= t_total - t_acc:
+        return 0.5 * a_max * t_acc * t_acc + v_peak * (t - t_acc), v_peak
+    r = t_total - t
+    return length - 0.5 * a_max * r * r, a_max * r
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -123,6 +213,29 @@ SCENARIOS: dict[str, Scenario] = {
             20.0,
             steps=(Step(6.0, pitch_deg=-5.0), Step(16.0, pitch_deg=0.0)),
             tilt_window_s=(6.0, 16.0),
+        ),
+        Scenario(
+            "position-hold",
+            "hold (0, 0, -1) m on motion-capture position against a 5 m/s wind gust",
+            16.0,
+            gusts=(Gust(7.0, 2.0, (5.0, 0.0, 0.0)),),
+            position_source="mocap",
+            hold_position_ned_m=(0.0, 0.0),
+        ),
+        Scenario(
+            "position-hold-gps",
+            "hold (0, 0, -1) m on GPS position (noisy, wandering) against a 5 m/s wind gust",
+            16.0,
+            gusts=(Gust(7.0, 2.0, (5.0, 0.0, 0.0)),),
+            position_source="gps",
+            hold_position_ned_m=(0.0, 0.0),
+        ),
+        Scenario(
+            "waypoints",
+            "a 2 m square at 1 m/s (stop at each corner) on motion-capture position",
+            24.0,
+            position_source="mocap",
+            waypoints=((0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (0.0, 0.0)),
         ),
     )
 }

@@ -82,6 +82,54 @@ class Stream:
         return out
 
 
+class SharedStream(Stream):
+    """A Stream whose current block is the caller's array ``buf`` (block rows, width), drawn into in place,
+    and whose read position is ``cursor[index]`` (int64): a compiled function can read rows and advance the
+    position itself. The numbers served are the same as a plain Stream's with the same generator and block."""
+
+    __slots__ = ("_cur", "_ci")
+
+    def __init__(self, rng: np.random.Generator, buf: np.ndarray, cursor: np.ndarray, index: int,
+                 kind: str = "normal"):
+        super().__init__(rng, buf.shape[1], kind, block=buf.shape[0])
+        self._buf, self._cur, self._ci = buf, cursor, index
+        self._rows = None
+        cursor[index] = buf.shape[0]  # empty: the first read draws a block
+
+    def refill(self) -> None:
+        """Draw the next block into ``buf`` and rewind."""
+        if self._normal:
+            self._rng.standard_normal(out=self._buf)
+        else:
+            self._rng.random(out=self._buf)
+        self._rows = None
+        self._cur[self._ci] = 0
+
+    def one(self) -> list[float]:
+        i = int(self._cur[self._ci])
+        if i >= self._block:
+            self.refill()
+            i = 0
+        if self._rows is None:
+            self._rows = self._buf.tolist()
+        self._cur[self._ci] = i + 1
+        return self._rows[i]
+
+    def take(self, n: int, lead: int = 0) -> np.ndarray:
+        out = np.empty((lead + n, self._width))
+        i = int(self._cur[self._ci])
+        rest = self._buf[i : i + n]
+        k = rest.shape[0]
+        self._cur[self._ci] = i + k
+        out[lead : lead + k] = rest
+        if k < n:
+            if self._normal:
+                self._rng.standard_normal(out=out[lead + k :])
+            else:
+                self._rng.random(out=out[lead + k :])
+        return out
+
+
 def check_finite(cfg: Any, where: str, names: tuple[str, ...]) -> None:
     for n in names:
         v = getattr(cfg, n)
@@ -182,6 +230,7 @@ class Sensor(Generic[C]):
                       for s in sensor_seed_sequence(seed, self.name).spawn(self.n_streams)]
         self._k_next = 0
         self._t_last: float | None = None
+        self._owner: Any = None  # a SensorSuite caching this sensor's next due time (told of schedule changes)
         self._rate = float(self.config.rate_hz)  # type: ignore[attr-defined]
         self._derive()
         self._init_state()
@@ -212,6 +261,8 @@ class Sensor(Generic[C]):
             self._k_next = math.floor((self._t_last + EPS_S) * self._rate) + 1
         self._derive()
         self._on_configure(old, changes)
+        if self._owner is not None:
+            self._owner._schedule_changed()
 
     def _on_configure(self, old: C, changes: dict[str, Any]) -> None:
         """Hook: react to explicitly changed keys (default: nothing)."""
@@ -242,6 +293,8 @@ class Sensor(Generic[C]):
             return None
         self._k_next = math.floor(v) + 1
         self._t_last = truth.time_s
+        if self._owner is not None:
+            self._owner._schedule_changed()
         return self.measure(truth)
 
     def measure(self, truth: TruthState):
@@ -257,6 +310,8 @@ class Sensor(Generic[C]):
         if idx.size:
             self._k_next = int(g[idx[-1]]) + 1
             self._t_last = float(time_s[idx[-1]])
+            if self._owner is not None:
+                self._owner._schedule_changed()
         return idx
 
     def sample_batch(self, batch: TruthBatch) -> np.ndarray:

@@ -19,9 +19,9 @@ accelerometer noise 70 µg/√Hz (low-noise mode), ±2000 dps and ±16 g full sc
 offset ±0.5 dps (drawn here with σ = a third of it, the datasheet bound taken as 3σ; the EKF estimates
 gyro bias), accelerometer zero-g offset ±20 mg — but the accelerometer of a flying vehicle is calibrated
 first, so the default bias is the residual of a 6-point calibration, σ = 1.5 mg (set
-``accel_bias_sigma_m_s2 = 0.0654`` for the raw part) — and sensitivity tolerance ±0.5 % (σ = 0.5 %/3). The datasheet gives no
-bias random walk; the defaults (4e-5 rad/s/√s, 1e-3 m/s²/√s) are typical MEMS figures of the kind
-PX4's and Kalibr's simulated IMUs use, not datasheet numbers.
+``accel_bias_sigma_m_s2 = 0.0654`` for the raw part) — and sensitivity tolerance ±0.5 % (σ = 0.5 %/3).
+The datasheet gives no bias random walk; the defaults (4e-5 rad/s/√s, 1e-3 m/s²/√s) are typical MEMS
+figures of the kind PX4's and Kalibr's simulated IMUs use, not datasheet numbers.
 
 Fault injection (scenario ``sensor-faults``, off by default): with probability ``spike_prob`` per
 sample, every axis gets a spike of ±``spike_gyro_rad_s`` / ±``spike_accel_m_s2`` (random signs) before
@@ -230,7 +230,18 @@ class Imu(Sensor[ImuConfig]):
         while code < 0:  # a pre-drawn block is used up: draw the next one and call again
             self._streams[-1 - code].refill()
             code = K.imu_measure(truth.state, truth.specific_force_frd_m_s2, self._pk, self._cur, out)
-        return _imu_sample(truth.time_s, out, self._temperature_c, code == 1)
+        if _IMU_SET is None:
+            return _imu_sample(truth.time_s, out, self._temperature_c, code == 1)
+        s_t, s_g, s_a, s_temp, s_tg, s_ta, s_sp = _IMU_SET  # _imu_sample, inlined (500 Hz path)
+        smp = object.__new__(ImuSample)
+        s_t(smp, truth.time_s)
+        s_g(smp, out[0:3])
+        s_a(smp, out[3:6])
+        s_temp(smp, self._temperature_c)
+        s_tg(smp, out[6:9])
+        s_ta(smp, out[9:12])
+        s_sp(smp, code == 1)
+        return smp
 
     # ---------------------------------------------------------------------------------- batch
     def _measure_rows(self, batch: TruthBatch, idx: np.ndarray) -> np.ndarray:

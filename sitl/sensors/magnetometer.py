@@ -13,7 +13,6 @@ datasheet (RMS noise 3.2 mgauss on X/Y, 4.1 mgauss on Z in ultra-high-performanc
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,9 +20,23 @@ import numpy as np
 from sitl.config import ConfigError
 from sitl.environment import earth_field_ned_gauss, field_from_elements
 from sitl.samples import MagSample, TruthBatch, TruthState
-from sitl.sensors._common import Sensor, Stream, check_finite, check_nonnegative, check_positive, dcm_batch, vec3
+from sitl.sensors import _kernels as K
+from sitl.sensors._common import (
+    BLOCK_ROWS,
+    Sensor,
+    SharedStream,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    dcm_batch,
+    vec3,
+)
 
 _ELEMENTS = ("intensity_gauss", "inclination_deg", "declination_deg")
+# the frozen dataclass' slots set directly (what its __init__ does via object.__setattr__, at half the cost)
+_MAG_SET = (tuple(getattr(MagSample, n).__set__ for n in ("time_s", "mag_frd_gauss", "truth_mag_frd_gauss"))
+            if getattr(MagSample, "__slots__", None) == ("time_s", "mag_frd_gauss", "truth_mag_frd_gauss")
+            and not hasattr(MagSample, "__post_init__") else None)
 
 
 @dataclass(frozen=True)
@@ -80,28 +93,32 @@ class Magnetometer(Sensor[MagnetometerConfig]):
             self.field_ned_gauss = np.asarray(earth_field_ned_gauss(c.lat_deg, c.lon_deg), dtype=float)
         self._sigma = vec3(c, self.where, "noise_sigma_gauss")
         self._hard = vec3(c, self.where, "hard_iron_frd_gauss")
-        self._field_l = self.field_ned_gauss.tolist()
-        self._sigma_l, self._hard_l = self._sigma.tolist(), self._hard.tolist()
+        if not hasattr(self, "_pk"):  # packed parameters + noise block of the compiled per-event path
+            self._pk = np.zeros(K.MAG_SIZE)
+            self._cur = np.zeros(1, dtype=np.int64)
+        pk = self._pk
+        pk[K.MAG_FIELD:K.MAG_FIELD + 3] = self.field_ned_gauss
+        pk[K.MAG_HARD:K.MAG_HARD + 3] = self._hard
+        pk[K.MAG_SIGMA:K.MAG_SIGMA + 3] = self._sigma
+        pk[K.MAG_RANGE] = c.range_gauss
 
     def _init_state(self) -> None:
-        self._noise = Stream(self._rngs[1], 3)
+        self._noise = SharedStream(self._rngs[1], self._pk[K.MAG_NOISE:].reshape(BLOCK_ROWS, 3), self._cur, 0)
 
     def measure(self, truth: TruthState) -> MagSample:
-        """One MagSample: Rᵀ·B_ned with R from the quaternion (scalar arithmetic)."""
-        w, x, y, z = truth.quat_wxyz.tolist()
-        n2 = w * w + x * x + y * y + z * z
-        k = 1.0 / math.sqrt(n2) if n2 > 0 else math.nan  # a zero or NaN quaternion gives NaN, not a crash
-        w, x, y, z = w * k, x * k, y * k, z * k
-        bn, be, bd = self._field_l
-        # columns of R_b^i (rows of Rᵀ), as in sitl.rotations.quat_to_dcm
-        b = [
-            (1 - 2 * (y * y + z * z)) * bn + 2 * (x * y + w * z) * be + 2 * (x * z - w * y) * bd,
-            2 * (x * y - w * z) * bn + (1 - 2 * (x * x + z * z)) * be + 2 * (y * z + w * x) * bd,
-            2 * (x * z + w * y) * bn + 2 * (y * z - w * x) * be + (1 - 2 * (x * x + y * y)) * bd,
-        ]
-        n, sig, hard, r = self._noise.one(), self._sigma_l, self._hard_l, self.config.range_gauss
-        m = [min(max(b[i] + hard[i] + sig[i] * n[i], -r), r) for i in range(3)]
-        return MagSample(time_s=truth.time_s, mag_frd_gauss=np.array(m), truth_mag_frd_gauss=np.array(b))
+        """One MagSample: Rᵀ·B_ned with R from the quaternion (one compiled call, ``_kernels.mag_measure``)."""
+        out = np.empty(6)
+        if K.mag_measure(truth.quat_wxyz, self._pk, self._cur, out) < 0:  # noise block used up: draw the next
+            self._noise.refill()
+            K.mag_measure(truth.quat_wxyz, self._pk, self._cur, out)
+        if _MAG_SET is None:
+            return MagSample(truth.time_s, out[0:3], out[3:6])
+        s_t, s_m, s_b = _MAG_SET
+        smp = object.__new__(MagSample)
+        s_t(smp, truth.time_s)
+        s_m(smp, out[0:3])
+        s_b(smp, out[3:6])
+        return smp
 
     def _measure_rows(self, batch: TruthBatch, idx: np.ndarray) -> np.ndarray:
         n = idx.size

@@ -20,6 +20,7 @@ Fault scenarios change keys at run time with ``suite.configure(name, **changes)`
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import numpy as np
@@ -85,6 +86,16 @@ class SensorSuite:
             else:  # still check the keys of a disabled sensor's table
                 from_table(SENSOR_CLASSES[n].config_cls, merged[n], f"sensors.{n}")
         self._list = list(self.sensors.values())
+        self._nt = [0.0] * len(self._list)  # next due time per sensor (== its next_time_s)
+        self._next = math.inf
+        for s in self._list:
+            s._owner = self
+        self._schedule_changed()
+
+    def _schedule_changed(self) -> None:
+        """Refresh the cached next due times (a sensor's schedule changed outside ``poll``)."""
+        self._nt = [s.next_time_s for s in self._list]
+        self._next = min(self._nt, default=math.inf)
 
     # ---------------------------------------------------------------------------------- access
     @property
@@ -125,15 +136,31 @@ class SensorSuite:
     @property
     def next_time_s(self) -> float:
         """Earliest time a sensor is due [s] (inf for an empty suite)."""
-        return min((s.next_time_s for s in self._list), default=float("inf"))
+        return self._next
 
     def poll(self, truth: TruthState) -> list[Sample]:
-        """Samples of every sensor due at ``truth.time_s`` (at most one per sensor)."""
+        """Samples of every sensor due at ``truth.time_s`` (at most one per sensor).
+
+        Same schedule arithmetic as ``Sensor.poll`` (inlined: this runs once per sensor event).
+        """
         out = []
-        v = truth.time_s + EPS_S
+        t = truth.time_s
+        v = t + EPS_S
+        if v < self._next * (1.0 - 1e-12) - 1e-300:  # no sensor can be due (margin covers the rounding of k/f)
+            return out
+        nt = self._nt
+        i = 0
         for s in self._list:
-            if v * s._rate >= s._k_next:  # cheap pre-test, the same arithmetic as Sensor.poll
-                out.append(s.poll(truth))
+            r = s._rate
+            g = v * r
+            if g >= s._k_next:
+                k = s._k_next = math.floor(g) + 1
+                s._t_last = t
+                nt[i] = k / r
+                out.append(s.measure(truth))
+            i += 1
+        if out:
+            self._next = min(nt)
         return out
 
     # ---------------------------------------------------------------------------------- batch
