@@ -118,34 +118,38 @@ class ClosedLoop:
         latest: StateEstimate | None = None
         mocap, pos_loop = self.mocap, self.position_loop
         wall0 = time.perf_counter()
+        # hot loop: bound methods in locals, the plant clock read once per event
+        advance_to, poll, predict, process = plant.advance_to, sensors.poll, est.predict, est.process
         while tick < n_ticks:
-            t_next = min(sensors.next_time_s, next_ctrl)
+            t_sens = sensors.next_time_s
+            t_next = t_sens if t_sens < next_ctrl else next_ctrl
             if mocap is not None:
                 t_next = min(t_next, mocap.next_time_s)
-            plant.advance_to(t_next)
+            advance_to(t_next)
+            now = plant.time_s
             if realtime:
-                lag = plant.time_s - (time.perf_counter() - wall0)
+                lag = now - (time.perf_counter() - wall0)
                 if lag > 0:
                     time.sleep(lag)
             truth = None
-            if sensors.next_time_s <= plant.time_s + 1e-9:
+            if t_sens <= now + 1e-9:
                 truth = plant.truth()
-                for s in sensors.poll(truth):
-                    if isinstance(s, ImuSample):
-                        est.predict(s)
+                for s in poll(truth):
+                    if type(s) is ImuSample:
+                        predict(s)
                     else:
-                        est.process(s)
+                        process(s)
                     if logger is not None:
                         logger.log_sample(_sensor_topic(s), s, s.time_s)
-            if mocap is not None and mocap.next_time_s <= plant.time_s + 1e-9:
+            if mocap is not None and mocap.next_time_s <= now + 1e-9:
                 if truth is None:
                     truth = plant.truth()
                 for s in mocap.poll(truth):
-                    est.process(s)
+                    process(s)
                     if logger is not None:
-                        logger.log_sample("/sensors/mocap", s, plant.time_s)  # delivery time (latency)
-            if next_ctrl <= plant.time_s + 1e-9:
-                t = plant.time_s
+                        logger.log_sample("/sensors/mocap", s, now)  # delivery time (latency)
+            if next_ctrl <= now + 1e-9:
+                t = now
                 if truth is None:
                     truth = plant.truth()
                 latest = est.estimate()
