@@ -22,3 +22,5 @@ record() {  # name, then quadlink sim arguments
 }
 record hover_lqr_ekf --scenario hover --controller lqr --estimator ekf --duration 3 --seed 1
 record hover_pd_ekf --scenario hover --controller pd --estimator ekf --duration 3 --seed 2
+record faults_pid_ekf --scenario sensor-faults --controller pid --estimator ekf --duration 3 --seed 3
+record poshold_lqr_mocap --scenario position-hold --controller lqr --estimator ekf --duration 3 --seed 4
