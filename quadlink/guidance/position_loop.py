@@ -35,16 +35,17 @@ G = 9.80665
 
 
 @dataclass(frozen=True)
-class PositionLoopGains:
-    """PID gains on horizontal position (per axis) and the tilt limit of the commanded attitude."""
+class AxisPidGains:
+    """A PID per horizontal axis placed as a second-order loop: k_p = ω_n², k_d = 2ζω_n, plus k_i and limits.
+
+    Shared by the position loop and the vision-based tracking of Beard §7.4.
+    """
 
     omega_n_rad_s: float = 2.0
     zeta: float = 0.9
     ki_per_s: float = 0.3
     max_tilt_deg: float = 20.0
     max_integral_m_s: float = 1.0
-    kp_z: float = 4.0
-    kd_z: float = 3.0
 
     @property
     def kp(self) -> float:
@@ -53,6 +54,14 @@ class PositionLoopGains:
     @property
     def kd(self) -> float:
         return 2.0 * self.zeta * self.omega_n_rad_s
+
+
+@dataclass(frozen=True)
+class PositionLoopGains(AxisPidGains):
+    """Horizontal position PID (per axis), the tilt limit of the commanded attitude, and the PD on height."""
+
+    kp_z: float = 4.0
+    kd_z: float = 3.0
 
 
 class PositionLoop:

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quadlink.guidance.position_loop import AxisPidGains
+
 G = 9.80665
 
 
@@ -93,22 +95,12 @@ class VisionAltitudeHold:
 
 
 @dataclass(frozen=True)
-class LateralGains:
+class LateralGains(AxisPidGains):
     """§7.4 PID on relative position (per axis): k_p = ω_n², k_d = 2ζω_n, k_i; limits."""
 
     omega_n_rad_s: float = 1.4
-    zeta: float = 0.9
     ki_per_s: float = 0.15
     max_integral_m_s: float = 3.0
-    max_tilt_deg: float = 20.0
-
-    @property
-    def kp(self) -> float:
-        return self.omega_n_rad_s**2
-
-    @property
-    def kd(self) -> float:
-        return 2.0 * self.zeta * self.omega_n_rad_s
 
 
 class LateralTracking:
