@@ -117,6 +117,7 @@ class ClosedLoop:
         truth_every = max(1, int(round(self.control_hz / self.truth_log_hz)))
         latest: StateEstimate | None = None
         mocap, pos_loop = self.mocap, self.position_loop
+        _warm_up(self)
         wall0 = time.perf_counter()
         # hot loop: bound methods in locals, the plant clock read once per event
         advance_to, poll, predict, process = plant.advance_to, sensors.poll, est.predict, est.process
@@ -205,6 +206,24 @@ class ClosedLoop:
             realtime_factor=float(plant.time_s / wall) if wall > 0 else None,
         )
         return SimResult(metrics=metrics, series=series, events=list(plant.events))
+
+
+_WARM: set[tuple[str, str, str]] = set()
+
+
+def _warm_up(loop: ClosedLoop) -> None:
+    """Compile the numba kernels of this configuration before the clock starts (once per process).
+
+    With a cold numba cache (a fresh install) the first calls compile for several seconds; a throwaway
+    0.1 s run of a copy of the loop moves that out of the timed run, so ``realtime_factor`` measures the
+    loop. With a warm cache it costs a few milliseconds.
+    """
+    key = (loop.controller_name, loop.estimator_name, loop.scenario.position_source)
+    if key in _WARM:
+        return
+    _WARM.add(key)
+    ClosedLoop(loop.airframe, loop.scenario, controller=loop.controller_name, estimator=loop.estimator_name,
+               seed=loop.seed, physics_hz=loop.physics_hz, control_hz=loop.control_hz).run(0.1)
 
 
 def _sensor_topic(sample: Any) -> str:
