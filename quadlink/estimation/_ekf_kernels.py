@@ -43,6 +43,20 @@ NCNT = 6
 # accelerometer-correction parameters (float64)
 AEVERY, ASNOISE, ASDRAG, ASGRAV, AKNORM, AGATE2, AGATE3, ARESET, AZUPT, ASREST = range(10)
 NAPRM = 10
+NOUT = 8 + NE + 18  # imu_step's ``out``: NIS, innovation norm, innov (6), dx (NE), g, a, f (3 each), R (3x3)
+# packed buffers of ``imu_step_packed`` (fewer arguments: the dispatch cost grows with their number).
+# float64 ``fbuf``: prm, aprm, mem, out, work (4, NE, NE), H (6, NE), Rm (6, 6); int64 ``ibuf``: cnt, iwork (2, NE²)
+FB_PRM = 0
+FB_APRM = FB_PRM + NPRM
+FB_MEM = FB_APRM + NAPRM
+FB_OUT = FB_MEM + NMEM
+FB_WORK = FB_OUT + NOUT
+FB_H = FB_WORK + 4 * NE * NE
+FB_RM = FB_H + 6 * NE
+NFB = FB_RM + 36
+IB_CNT = 0
+IB_IWORK = NCNT
+NIB = NCNT + 2 * NE * NE
 
 
 @njit(cache=True, inline="always")
@@ -111,13 +125,20 @@ def drag_coefficient(prm, fz):
 
 @njit(cache=True)
 def predict(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R):
+    """Propagate x̂ and P over ``dt`` with one IMU sample; see ``predict_into`` (this one allocates its scratch)."""
+    return predict_into(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R, np.empty(3), np.empty(3),
+                        np.empty(NE * NE, np.int64), np.empty(NE * NE, np.int64))
+
+
+@njit(cache=True)
+def predict_into(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R, g, a, nz_i, nz_k):
     """Propagate x̂ and P over ``dt`` with one IMU sample (Beard Algorithm 2 lines 4-8).
 
     Returns 0 when the sample was used, 1 when it was dropped (non-finite values). Gyro/accel values
     that jump by more than the spike thresholds from the last accepted sample are replaced by that
     sample (counted), for at most ``PSPIKEN`` consecutive samples. The interval is split into
     substeps of at most ``PDTMAX``; each substep is Φ = I + F·h (+ the exact ½h²·∂a/∂x in the position
-    rows) and P <- Φ P Φᵀ + G Q Gᵀ h.
+    rows) and P <- Φ P Φᵀ + G Q Gᵀ h. ``g``/``a`` (3,) and ``nz_i``/``nz_k`` (NE², int64) are scratch.
     """
     for k in range(3):
         if not (math.isfinite(gyro[k]) and math.isfinite(accel[k])):
@@ -129,8 +150,6 @@ def predict(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R):
     for k in range(3):
         jg = max(jg, abs(gyro[k] - mem[MGPREV + k]))
         ja = max(ja, abs(accel[k] - mem[MAPREV + k]))
-    g = np.empty(3)
-    a = np.empty(3)
     if jg > prm[PGJUMP] and mem[MNGS] < prm[PSPIKEN]:
         mem[MNGS] += 1
         cnt[CGSPIKE] += 1
@@ -162,8 +181,6 @@ def predict(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R):
         nsub = 1
     h = dt / nsub
     grav = prm[PG]
-    nz_i = np.empty(NE * NE, np.int64)
-    nz_k = np.empty(NE * NE, np.int64)
     # at rest (e.g. on the ground, possibly tilted) the horizontal specific force is a contact force, not
     # rotor drag: propagate with the measured f (a = R f + g = 0) and correct with gravity + zero velocity
     drag_mode = prm[PMODE] > 0.5 and mem[MREST] < 0.5
@@ -490,23 +507,27 @@ def heading_model(xs, psi_meas, sigma, innov, H, Rm):
 
 
 @njit(cache=True)
-def imu_step(xs, P, gyro, accel, dt, prm, aprm, mem, cnt, out, work, H, Rm):
+def imu_step(xs, P, gyro, accel, dt, prm, aprm, mem, cnt, out, work, H, Rm, iwork):
     """One IMU sample: prediction, then the accelerometer correction when ``AEVERY`` samples have been
     averaged. Returns 1 if the sample was dropped, 2 if an accelerometer correction ran, else 0;
     ``out[0]`` the accelerometer NIS, ``out[1]`` the innovation norm of the last correction, ``out[2:8]``
-    and ``out[8:8 + NE]`` scratch. ``work`` is (4, NE, NE) scratch (few arguments: cheaper dispatch)."""
+    and ``out[8:8 + NE]`` scratch, ``out[8 + NE:NOUT]`` more scratch (g, a, f, R). ``work`` is (4, NE, NE) and
+    ``iwork`` (2, NE²) int64 scratch (no allocation per sample outside the corrections)."""
     F, T1, W1, W2 = work[0], work[1], work[2], work[3]
     innov = out[2:8]
     dx = out[8:8 + NE]
-    R = np.empty((3, 3))
-    st = predict(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R)
+    o = 8 + NE
+    g = out[o:o + 3]
+    a = out[o + 3:o + 6]
+    f = out[o + 6:o + 9]
+    R = out[o + 9:o + 18].reshape((3, 3))
+    st = predict_into(xs, P, gyro, accel, dt, prm, mem, cnt, F, T1, R, g, a, iwork[0], iwork[1])
     if st != 0:
         return st
     every = aprm[AEVERY]
     if every <= 0.0 or mem[MACNT] < every:
         return 0
     n_avg = mem[MACNT]
-    f = np.empty(3)
     for k in range(3):
         f[k] = mem[MASUM + k] / n_avg
         mem[MASUM + k] = 0.0
@@ -591,3 +612,53 @@ def pack_output(xs, P, mem, out):
         if not math.isfinite(xs[i]):
             ok = False
     return ok
+
+
+@njit(cache=True)
+def imu_step_packed(xs, P, gyro, accel, dt, fbuf, ibuf):
+    """``imu_step`` with its parameter, memory and scratch arrays taken from the packed ``fbuf``/``ibuf``
+    (layout ``FB_*``/``IB_*``); the same arithmetic, seven arguments instead of fourteen."""
+    return imu_step(xs, P, gyro, accel, dt, fbuf[FB_PRM:FB_PRM + NPRM], fbuf[FB_APRM:FB_APRM + NAPRM],
+                    fbuf[FB_MEM:FB_MEM + NMEM], ibuf[IB_CNT:IB_CNT + NCNT], fbuf[FB_OUT:FB_OUT + NOUT],
+                    fbuf[FB_WORK:FB_H].reshape((4, NE, NE)), fbuf[FB_H:FB_RM].reshape((6, NE)),
+                    fbuf[FB_RM:FB_RM + 36].reshape((6, 6)), ibuf[IB_IWORK:NIB].reshape((2, NE * NE)))
+
+
+# ``estimate_into`` layout: nominal state (NX), Euler (3), rates (3), diag(P) (NE)
+EO_X = 0
+EO_EUL = NX
+EO_RATES = NX + 3
+EO_COV = NX + 6
+NEO = NX + 6 + NE
+
+
+@njit(cache=True)
+def estimate_into(xs, P, mem, out, nan_mask, att_var_max):
+    """Fill ``out`` (``EO_*`` layout) for ``Ekf.estimate``: x̂ with p_n,p_e NaN if ``nan_mask & 1`` and v_n,v_e
+    NaN if ``nan_mask & 2``, Euler angles, bias-corrected rates and diag(P). Returns 0 if x̂ or diag(P) has
+    a non-finite value, else 2 if both roll/pitch variances are below ``att_var_max``, else 1."""
+    ok = True
+    for i in range(NX):
+        v = xs[i]
+        out[EO_X + i] = v
+        if not math.isfinite(v):
+            ok = False
+    for i in range(NE):
+        v = P[i, i]
+        out[EO_COV + i] = v
+        if not math.isfinite(v):
+            ok = False
+    euler_from_quat(xs[XQ:XQ + 4], out[EO_EUL:EO_EUL + 3])
+    for k in range(3):
+        out[EO_RATES + k] = mem[MOMEGA + k]
+    if nan_mask & 1:
+        out[EO_X + XP] = np.nan
+        out[EO_X + XP + 1] = np.nan
+    if nan_mask & 2:
+        out[EO_X + XV] = np.nan
+        out[EO_X + XV + 1] = np.nan
+    if not ok:
+        return 0
+    if out[EO_COV + ETH] < att_var_max and out[EO_COV + ETH + 1] < att_var_max:
+        return 2
+    return 1

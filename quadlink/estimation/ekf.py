@@ -37,11 +37,33 @@ from sitl.mocap import PositionSample
 from sitl.rotations import euler_to_quat
 
 ERR_NAMES = K.ERR_NAMES
+_imu_step = K.imu_step_packed
 EARTH_RADIUS_M = 6378137.0
 _SENSORS = ("accel", "range", "baro", "mag", "gps")
 _F64 = np.dtype(np.float64)
 POSITION_TIMEOUT_S = 0.5  # pos_ned_m is reported within this time after an external-position fusion
 POSITION_SIGMA_MIN_M = 1.0e-4  # floor of a PositionSample's claimed σ (a 0 or tiny σ would make P singular)
+_SE_FIELDS = ("time_s", "euler_rad", "rates_frd_rad_s", "pd_m", "vd_m_s", "quat_wxyz", "pos_ned_m", "vel_ned_m_s",
+              "gyro_bias_frd_rad_s", "accel_bias_z_m_s2", "cov_diag", "state_names", "innovations", "nis", "rejected",
+              "healthy")
+
+
+def _slot_setters(cls: type) -> tuple | None:
+    """Slot setters of a frozen slots dataclass in ``_SE_FIELDS`` order, or None (then the constructor is used).
+
+    The frozen dataclass' ``__init__`` sets each field with ``object.__setattr__``; setting the slots directly
+    gives the same object at a fraction of the cost (``estimate()`` runs at the control rate).
+    """
+    if getattr(cls, "__slots__", None) != _SE_FIELDS or getattr(cls, "__post_init__", None) is not None:
+        return None
+    return tuple(getattr(cls, n).__set__ for n in _SE_FIELDS)
+
+
+_SE_SET = _slot_setters(StateEstimate)
+if (K.XQ, K.XBG, K.XP, K.XV, K.XBAZ, K.EO_EUL, K.EO_RATES, K.EO_COV, K.NEO) != (0, 4, 7, 10, 13, 17, 20, 23, 39):
+    _SE_SET = None  # the literal indices in ``estimate`` assume this layout
+_NP_BOOL = (np.False_, np.True_)
+_estimate_into = K.estimate_into
 
 
 def default_drag_coefficient(airframe=None) -> float:
@@ -90,7 +112,12 @@ class Ekf:
         prm[K.PWRW] = 0.0  # the wind walks only while GPS is fused (without GPS it is not observable)
         if not c.rest_detection:
             prm[K.PRESTV] = -1.0  # never at rest
-        self._prm = prm
+        # parameters, memory and scratch of the IMU kernel live in two packed buffers (K.FB_*, K.IB_*); the
+        # attributes below are views of them (update them in place, never rebind)
+        self._fbuf = fb = np.zeros(K.NFB)
+        self._ibuf = ib = np.zeros(K.NIB, dtype=np.int64)
+        self._prm = fb[K.FB_PRM:K.FB_PRM + K.NPRM]
+        self._prm[:] = prm
         aprm = np.zeros(K.NAPRM)
         aprm[K.AEVERY] = c.accel_every
         aprm[K.ASNOISE] = c.accel_noise_sigma_m_s2
@@ -102,18 +129,20 @@ class Ekf:
         aprm[K.ARESET] = c.accel_gate_reset_count
         aprm[K.AZUPT] = c.rest_velocity_sigma_m_s
         aprm[K.ASREST] = c.rest_accel_model_sigma_m_s2
-        self._aprm = aprm
+        self._aprm = fb[K.FB_APRM:K.FB_APRM + K.NAPRM]
+        self._aprm[:] = aprm
+        self._mem = fb[K.FB_MEM:K.FB_MEM + K.NMEM]
+        self._cnt = ib[K.IB_CNT:K.IB_CNT + K.NCNT]
         self._gate = {m: float(chi2.ppf(c.gate_probability, m)) for m in range(1, 7)}
         # work buffers (no allocation per sample)
         n = K.NE
         self._W1 = np.zeros((n, n))
         self._W2 = np.zeros((n, n))
-        self._H = np.zeros((6, n))
-        self._Rm = np.zeros((6, 6))
+        self._H = fb[K.FB_H:K.FB_RM].reshape(6, n)
+        self._Rm = fb[K.FB_RM:K.FB_RM + 36].reshape(6, 6)
         self._dx = np.zeros(n)
-        self._out = np.zeros(8 + n)
-        self._work = np.zeros((4, n, n))
-        self._pack = np.zeros(6 + n)
+        self._out = fb[K.FB_OUT:K.FB_OUT + K.NOUT]
+        self._work = fb[K.FB_WORK:K.FB_H].reshape(4, n, n)
         self._drag_mode = c.accel_model == "drag"
         self._gyro_buf = np.zeros(3)
         self._acc_buf = np.zeros(3)
@@ -126,8 +155,8 @@ class Ekf:
         self.xs = np.zeros(K.NX)
         self.xs[K.XQ] = 1.0
         self.P = np.eye(K.NE) * 1e-3
-        self._mem = np.zeros(K.NMEM)
-        self._cnt = np.zeros(K.NCNT, dtype=np.int64)
+        self._mem[:] = 0.0
+        self._cnt[:] = 0
         self._t = math.nan
         self._initialized = False
         self._init_t0 = math.nan
@@ -149,6 +178,14 @@ class Ekf:
         self._nis: dict[str, float] = {}
         self._innovations: dict[str, float] = {}
         self._diverged = False
+        # estimate() hands out copies of these dicts and reuses them until something changes (never mutated
+        # after being handed out): ``_ni_dirty`` is set wherever nis/innovations change; ``rejected`` is
+        # rebuilt when the counters differ from the snapshot it was built from.
+        self._ni_dirty = True
+        self._nis_out: dict[str, float] = {}
+        self._innov_out: dict[str, float] = {}
+        self._rej_key: tuple | None = None
+        self._rej_out: dict[str, int] = {}
 
     @property
     def initialized(self) -> bool:
@@ -262,8 +299,7 @@ class Ekf:
         except (TypeError, ValueError):  # not three numbers
             self._dropped["malformed"] += 1
             return
-        st = K.imu_step(self.xs, self.P, gyro, acc, dt, self._prm, self._aprm, self._mem, self._cnt, self._out,
-                        self._work, self._H, self._Rm)
+        st = _imu_step(self.xs, self.P, gyro, acc, dt, self._fbuf, self._ibuf)
         if st == 1:
             return
         self._t = t
@@ -271,8 +307,10 @@ class Ekf:
             self._wind_on = False
             self._prm[K.PWRW] = 0.0
         if st == 2:
-            self._nis["accel"] = float(self._out[0])
-            self._innovations["accel"] = float(self._out[1])
+            out = self._out
+            self._nis["accel"] = out.item(0)
+            self._innovations["accel"] = out.item(1)
+            self._ni_dirty = True
         if self._rate_lpf is not None:
             self._rate_lpf.update(self._mem[K.MOMEGA:K.MOMEGA + 3], t)
 
@@ -284,6 +322,7 @@ class Ekf:
         nis = K.joseph_update(self.xs, self.P, innov, H, Rm, gate, False, self.config.cov_floor, self._dx,
                               self._W1, self._W2)
         self._innovations[sensor] = abs(float(innov[0])) if m == 1 else float(math.sqrt(innov @ innov))
+        self._ni_dirty = True
         if not nis == nis:
             self._dropped["numerical"] += 1
             return False
@@ -525,12 +564,24 @@ class Ekf:
     # ------------------------------------------------------------------------------------ output
     @property
     def rejected(self) -> dict[str, int]:
-        """Gated measurements per sensor, and dropped/held samples by reason."""
+        """Gated measurements per sensor, and dropped/held samples by reason (a fresh dict)."""
+        return dict(self._rejected_cached())
+
+    def _build_rejected(self) -> dict[str, int]:
         nan, gspike, aspike, arej, anum, _ = self._cnt.tolist()
         out = {"accel": arej, **self._rejected, "imu_nan": nan, "gyro_spike": gspike, "accel_spike": aspike,
                **self._dropped}
         out["numerical"] += anum
         return out
+
+    def _rejected_cached(self) -> dict[str, int]:
+        """The ``rejected`` dict, rebuilt only when a counter changed (callers must not mutate it)."""
+        key = self._rej_key
+        cb = self._cnt.tobytes()
+        if key is None or key[0] != cb or key[1] != self._rejected or key[2] != self._dropped:
+            self._rej_out = self._build_rejected()
+            self._rej_key = (cb, dict(self._rejected), dict(self._dropped))
+        return self._rej_out
 
     def estimate(self) -> StateEstimate:
         """The current estimate.
@@ -543,34 +594,46 @@ class Ekf:
         ``nis``/``innovations`` the last value per sensor; ``rejected`` gated counts per sensor plus
         dropped samples by reason; ``healthy`` False before initialization, on non-finite values, or
         when the roll/pitch σ exceeds ``health_att_sigma_max_rad``.
+
+        The three dicts are shared between consecutive estimates while unchanged; do not mutate them.
         """
         c = self.config
-        finite = K.pack_output(self.xs, self.P, self._mem, self._pack)
-        X = self.xs.copy()  # one private copy; the fields below are disjoint views of it
-        O = self._pack.copy()
-        cov = O[6:6 + K.NE]
-        healthy = (self._initialized and finite
-                   and max(O[6 + K.ETH], O[6 + K.ETH + 1]) < c.health_att_sigma_max_rad ** 2)
-        gps_recent = (self._t - self._t_gps) <= c.gps_timeout_s or (self._t - self._t_pos) <= POSITION_TIMEOUT_S
-        if not (gps_recent or self._drag_mode):
-            X[K.XV:K.XV + 2] = np.nan
-        if not gps_recent:
-            X[K.XP:K.XP + 2] = np.nan
-        return StateEstimate(
-            time_s=self._t if self._t == self._t else 0.0,
-            euler_rad=O[0:3],
-            rates_frd_rad_s=self._rate_lpf.y.copy() if self._rate_lpf is not None else O[3:6],
-            pd_m=float(X[K.XP + 2]),
-            vd_m_s=float(X[K.XV + 2]),
-            quat_wxyz=X[K.XQ:K.XQ + 4],
-            pos_ned_m=X[K.XP:K.XP + 3],
-            vel_ned_m_s=X[K.XV:K.XV + 3],
-            gyro_bias_frd_rad_s=X[K.XBG:K.XBG + 3],
-            accel_bias_z_m_s2=float(X[K.XBAZ]),
-            cov_diag=cov,
-            state_names=ERR_NAMES,
-            innovations=dict(self._innovations),
-            nis=dict(self._nis),
-            rejected=self.rejected,
-            healthy=healthy,
-        )
+        t = self._t
+        gps_recent = (t - self._t_gps) <= c.gps_timeout_s or (t - self._t_pos) <= POSITION_TIMEOUT_S
+        O = np.empty(K.NEO)  # one private array; the fields below are disjoint views of it
+        code = _estimate_into(self.xs, self.P, self._mem, O, 0 if gps_recent else (1 if self._drag_mode else 3),
+                              c.health_att_sigma_max_rad ** 2)
+        # as ``initialized and finite and max(var_roll, var_pitch) < limit`` (a numpy bool when it gets there)
+        healthy = _NP_BOOL[code - 1] if (self._initialized and code) else False
+        if self._ni_dirty:
+            self._ni_dirty = False
+            self._innov_out = dict(self._innovations)
+            self._nis_out = dict(self._nis)
+        rejected = self._rejected_cached()
+        rates = self._rate_lpf.y.copy() if self._rate_lpf is not None else O[20:23]  # K.EO_RATES
+        if _SE_SET is None:
+            return StateEstimate(
+                time_s=t if t == t else 0.0, euler_rad=O[K.EO_EUL:K.EO_EUL + 3], rates_frd_rad_s=rates,
+                pd_m=O.item(K.XP + 2), vd_m_s=O.item(K.XV + 2), quat_wxyz=O[K.XQ:K.XQ + 4],
+                pos_ned_m=O[K.XP:K.XP + 3], vel_ned_m_s=O[K.XV:K.XV + 3], gyro_bias_frd_rad_s=O[K.XBG:K.XBG + 3],
+                accel_bias_z_m_s2=O.item(K.XBAZ), cov_diag=O[K.EO_COV:K.NEO], state_names=ERR_NAMES,
+                innovations=self._innov_out, nis=self._nis_out, rejected=rejected, healthy=healthy)
+        s_t, s_eu, s_r, s_pd, s_vd, s_q, s_p, s_v, s_bg, s_ba, s_cov, s_nm, s_in, s_nis, s_rej, s_h = _SE_SET
+        e = object.__new__(StateEstimate)
+        s_t(e, t if t == t else 0.0)
+        s_eu(e, O[17:20])  # K.EO_EUL (literal indices: cheaper than attribute lookups)
+        s_r(e, rates)
+        s_pd(e, O.item(9))  # K.XP + 2
+        s_vd(e, O.item(12))  # K.XV + 2
+        s_q(e, O[0:4])  # K.XQ
+        s_p(e, O[7:10])  # K.XP
+        s_v(e, O[10:13])  # K.XV
+        s_bg(e, O[4:7])  # K.XBG
+        s_ba(e, O.item(13))  # K.XBAZ
+        s_cov(e, O[23:39])  # K.EO_COV : K.NEO
+        s_nm(e, ERR_NAMES)
+        s_in(e, self._innov_out)
+        s_nis(e, self._nis_out)
+        s_rej(e, rejected)
+        s_h(e, healthy)
+        return e
