@@ -22,7 +22,8 @@ does not wind them up, a steady offset does not move and is integrated away) —
 integration — and are clamped so that their contribution stays below ``integral_limit_fraction`` of
 the hover thrust (height) or the torque authority (attitude, yaw).
 
-``update`` costs ~10 µs: the gains are precomputed, the runtime is plain floats (K as sparse rows).
+``update`` costs ~3 µs: the gains are precomputed and the arithmetic is one compiled call
+(``_kernels.control_step``, numba, bit-identical to the plain-float transcription it replaced).
 A non-finite estimate or setpoint is counted (``bad_inputs``) and the previous wrench is held.
 """
 
@@ -33,6 +34,31 @@ from typing import Any
 
 import numpy as np
 
+from quadlink.control._construct import fast_constructor
+from quadlink.control._kernels import (
+    F_HAS_PD,
+    F_VD,
+    P_ACT_A,
+    P_AIRBORNE,
+    P_AUTH_X,
+    P_AUTH_Z,
+    P_BAND0,
+    P_COS_MIN,
+    P_DT,
+    P_HOVER,
+    P_MASS,
+    P_MAX_CLIMB,
+    P_MAX_DZ,
+    P_MAX_FF_ACC,
+    P_MAX_TILT,
+    P_NA,
+    P_NI,
+    P_RATE,
+    P_THR_MAX,
+    P_THR_MIN,
+    W_STATE,
+)
+from quadlink.control._kernels import entry as kernel_entry
 from quadlink.control.config import ControllerConfig, load_config
 from quadlink.control.limits import rotor_thrust_limits, wrench_authority
 from quadlink.control.reduced_model import (
@@ -51,7 +77,7 @@ from quadlink.control.reduced_model import (
 from quadlink.samples import Setpoint, StateEstimate, Wrench
 from sitl.airframe import Airframe
 
-_TWO_PI = 2.0 * math.pi
+_new_wrench = fast_constructor(Wrench)
 _MAX_FF_ACCEL = 0.5 * 9.80665  # largest climb acceleration feed-forward [m/s²]; more is a step
 # Input channel that an integrator on a state acts through (for conditional integration).
 _CHANNEL = {IZ: 0, IPHI: 1, ITHETA: 2, IPSI: 3}
@@ -104,8 +130,6 @@ class Controller:
         n_aug = 8 + self.n_actuator_states + len(self.integral_states)
         if self.K.shape != (4, n_aug):
             raise RuntimeError(f"{type(self).__name__}: K has shape {self.K.shape}, expected (4, {n_aug})")
-        # K as sparse rows of (column, gain) for a plain-float product at run time
-        self._rows = [[(j, float(k)) for j, k in enumerate(row) if k != 0.0] for row in self.K]
         n0 = 8 + self.n_actuator_states
         self._int = [(n0 + i, s, _CHANNEL[s]) for i, s in enumerate(self.integral_states)]
         frac = common.integral_limit_fraction
@@ -114,6 +138,29 @@ class Controller:
             lim = self.hover_thrust_n if ch == 0 else float(self.authority[ch])
             k = abs(float(self.K[ch, col]))
             self._xi_max.append(frac * lim / k if k > 1e-12 else 0.0)
+        # the runtime as one workspace array for the compiled step (layout: ``_kernels`` P_*, F_*, W_STATE)
+        self._k_dense = np.ascontiguousarray(self.K, dtype=float)
+        na, ni = self.n_actuator_states, len(self._int)
+        ws = np.zeros(W_STATE + na + 4 * ni)
+        ws[P_RATE], ws[P_MAX_CLIMB], ws[P_MAX_FF_ACC] = self.rate_hz, self._max_climb, _MAX_FF_ACCEL
+        ws[P_MAX_TILT], ws[P_MAX_DZ], ws[P_HOVER] = self.max_tilt_rad, self._max_dz, self.hover_thrust_n
+        ws[P_MASS], ws[P_COS_MIN] = self.mass_kg, self._cos_min
+        ws[P_THR_MAX], ws[P_THR_MIN] = self.thrust_max_n, self.thrust_min_n
+        ws[P_AUTH_X : P_AUTH_Z + 1] = self.authority[1:4]
+        ws[P_AIRBORNE], ws[P_DT], ws[P_ACT_A] = self._airborne_h, self.dt_s, self._act_a
+        ws[P_BAND0 : P_BAND0 + 4] = self._rate_band
+        ws[P_NA], ws[P_NI] = na, ni
+        o = W_STATE + na + ni
+        ws[o : o + ni] = self._xi_max
+        ws[o + ni : o + 2 * ni] = [s for _col, s, _ch in self._int]
+        ws[o + 2 * ni : o + 3 * ni] = [ch for _col, _s, ch in self._int]
+        self._ws = ws
+        # views of the workspace: the memory that ``reset`` clears
+        self._ff = ws[F_HAS_PD : F_VD + 1]
+        self._wact = ws[W_STATE : W_STATE + na]
+        self._xi = ws[W_STATE + na : W_STATE + na + ni]
+        self._tau = np.zeros(3)
+        self._step = kernel_entry("control_step")
         self.reset()
 
     # ------------------------------------------------------------------ design (subclasses)
@@ -126,29 +173,12 @@ class Controller:
     # ------------------------------------------------------------------ runtime
     def reset(self) -> None:
         """Zero the integrators and forget the last output (call on arming)."""
-        self._xi = [0.0] * len(self.integral_states)
-        self._wact = [0.0] * self.n_actuator_states
+        self._xi[:] = 0.0
+        self._wact[:] = 0.0
+        self._ff[:] = 0.0  # previous height / climb-rate references of the feed-forwards: none yet
         self._last = Wrench(0.0, self.hover_thrust_n, np.zeros(3))
         self.bad_inputs = 0
         self.saturated = False
-        self._pd_ref_prev: float | None = None
-        self._vd_ref_prev: float | None = None
-
-    def _climb_feedforward(self, pd_ref: float) -> float:
-        """ż_ref from a ramped height setpoint (finite difference); a jump faster than the limit is a step: 0."""
-        prev, self._pd_ref_prev = self._pd_ref_prev, pd_ref
-        if prev is None or not math.isfinite(prev) or not math.isfinite(pd_ref):
-            return 0.0
-        rate = (pd_ref - prev) * self.rate_hz
-        return rate if abs(rate) <= self._max_climb else 0.0
-
-    def _accel_feedforward(self, vd_ref: float) -> float:
-        """z̈_ref from the climb-rate reference (finite difference); faster than ``_MAX_FF_ACCEL`` is a step: 0."""
-        prev, self._vd_ref_prev = self._vd_ref_prev, vd_ref
-        if prev is None:
-            return 0.0
-        acc = (vd_ref - prev) * self.rate_hz
-        return acc if abs(acc) <= _MAX_FF_ACCEL else 0.0
 
     @property
     def integrators(self) -> np.ndarray:
@@ -162,63 +192,23 @@ class Controller:
 
     def update(self, est: StateEstimate, sp: Setpoint) -> Wrench:
         """One control step at ``rate_hz``: estimate + setpoint -> thrust and body torque."""
+        # the kernel's entry converts each scalar as float() does (and bool(healthy)); a non-number raises
+        # TypeError/ValueError before anything runs
+        tau = self._tau
         try:
-            phi, theta, psi = _floats(est.euler_rad)
-            p, q, r = _floats(est.rates_frd_rad_s)
-            pd, vd = float(est.pd_m), float(est.vd_m_s)
-            sp_pd, sp_roll = float(sp.pd_m), float(sp.roll_rad)
-            sp_pitch, sp_yaw = float(sp.pitch_rad), float(sp.yaw_rad)
-            vd_ref = float(sp.vel_ned_m_s[2])
+            eu, om, v = est.euler_rad, est.rates_frd_rad_s, sp.vel_ned_m_s
+            phi, theta, psi = eu.tolist() if type(eu) is np.ndarray else [float(x) for x in eu]
+            p, q, r = om.tolist() if type(om) is np.ndarray else [float(x) for x in om]
+            vd_ref = v.item(2) if type(v) is np.ndarray and v.ndim == 1 else float(v[2])
+            ok, thrust, sat = self._step(phi, theta, psi, p, q, r, est.pd_m, est.vd_m_s, sp.pd_m, sp.roll_rad,
+                                         sp.pitch_rad, sp.yaw_rad, vd_ref, est.healthy, self._k_dense, self._ws, tau)
         except (TypeError, ValueError, IndexError, AttributeError):
             return self._hold(est)
-        if not math.isfinite(phi + theta + psi + p + q + r + pd + vd + sp_pd + sp_roll + sp_pitch + sp_yaw):
+        if not ok:
             return self._hold(est)
-        if vd_ref == 0.0 or not math.isfinite(vd_ref):
-            vd_ref = self._climb_feedforward(sp_pd)
-        ad_ref = self._accel_feedforward(vd_ref)
-        lim = self.max_tilt_rad
-        roll_ref = min(max(sp_roll, -lim), lim)
-        pitch_ref = min(max(sp_pitch, -lim), lim)
-        ez = min(max(pd - sp_pd, -self._max_dz), self._max_dz)
-        epsi = (psi - sp_yaw + math.pi) % _TWO_PI - math.pi
-        e = [ez, phi - roll_ref, theta - pitch_ref, epsi, vd - vd_ref, p, q, r]
-        x = e + self._wact + self._xi
-        u = []
-        for row in self._rows:
-            acc = 0.0
-            for j, k in row:
-                acc += k * x[j]
-            u.append(acc)
-        c = math.cos(phi) * math.cos(theta)
-        thrust = (self.hover_thrust_n - self.mass_kg * ad_ref - u[0]) / (c if c > self._cos_min else self._cos_min)
-        sat = [False, False, False, False]
-        if thrust > self.thrust_max_n:
-            thrust, sat[0] = self.thrust_max_n, True
-        elif thrust < self.thrust_min_n:
-            thrust, sat[0] = self.thrust_min_n, True
-        tau = [-u[1], -u[2], -u[3]]
-        auth = self.authority
-        for j in range(3):
-            if abs(tau[j]) > auth[j + 1]:
-                sat[j + 1] = True
-        self.saturated = any(sat)
-        if est.healthy and -pd > self._airborne_h:
-            dt = self.dt_s
-            rate_band = self._rate_band
-            for i, (_col, s, ch) in enumerate(self._int):
-                if not sat[ch] and abs(e[s + 4]) < rate_band[s]:
-                    xm = self._xi_max[i]
-                    x = self._xi[i] + dt * e[s]
-                    self._xi[i] = xm if x > xm else (-xm if x < -xm else x)
-        if self._wact:
-            # the modelled lag state follows what is commanded (thrust after its clamp), exactly as in the
-            # ZOH design model: w[k+1] = a·w[k] + (1 - a)·u[k]
-            a = self._act_a
-            cc = c if c > self._cos_min else self._cos_min
-            applied = (thrust * cc - self.hover_thrust_n + self.mass_kg * ad_ref, tau[0], tau[1], tau[2])
-            self._wact = [a * w + (1.0 - a) * v for w, v in zip(self._wact, applied, strict=True)]
-        self._last = Wrench(est.time_s, thrust, np.array(tau))
-        return self._last
+        self.saturated = sat
+        self._last = last = _new_wrench(est.time_s, thrust, tau.copy())
+        return last
 
     def _hold(self, est: StateEstimate) -> Wrench:
         """Bad input: count it and repeat the previous wrench (hover thrust before the first good one)."""
@@ -274,10 +264,6 @@ class Controller:
         }
         out.update(self._extra_gains())
         return out
-
-
-def _floats(v: Any) -> list[float]:
-    return v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
 
 
 def _pairs(z: np.ndarray) -> list[list[float]]:

@@ -22,15 +22,16 @@ roll/pitch first, then collective thrust, then yaw —
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
+from quadlink.control._construct import fast_constructor
+from quadlink.control._kernels import entry as kernel_entry
 from quadlink.control.limits import mixing_matrix, rotor_thrust_limits
 from quadlink.samples import MotorThrusts, Wrench
 from sitl.airframe import Airframe
 
 _EPS = 1e-9
+_new_thrusts = fast_constructor(MotorThrusts)
 
 
 class Mixer:
@@ -46,8 +47,10 @@ class Mixer:
         self.f_min, self.f_max = rotor_thrust_limits(airframe)
         m = self.matrix
         self._c_t = m[:, 0].copy()
-        self._cols = [tuple(float(v) for v in row) for row in m]
-        self._lo, self._hi = self.f_min.tolist(), self.f_max.tolist()
+        self._cols = np.ascontiguousarray(m, dtype=float)
+        self._lim = np.ascontiguousarray(np.vstack([self.f_min, self.f_max]), dtype=float)
+        self._f = np.zeros(len(m))  # the compiled step's output buffer
+        self._mix = kernel_entry("mix")
         self._hover = np.clip(self._c_t * airframe.mass_kg * airframe.gravity_m_s2, self.f_min, self.f_max)
         if np.any(self._c_t <= _EPS):
             raise ValueError(f"airframe {airframe.name}: a rotor does not contribute to collective thrust")
@@ -58,70 +61,24 @@ class Mixer:
     def allocate(self, w: Wrench) -> MotorThrusts:
         """Rotor thrusts for ``w``; within [F_min, F_max] always; ``saturated`` when anything was limited.
 
-        Plain floats (n is small): a few µs unsaturated, ~10-20 µs when desaturating.
+        One compiled call (``_kernels.mix``): ~1 µs.
         """
-        thrust = float(w.thrust_n)
+        thrust = w.thrust_n  # converted as float() does by the kernel's entry
         tq = w.torque_frd_nm
         tx, ty, tz = tq.tolist() if isinstance(tq, np.ndarray) else (float(v) for v in tq)
-        if not math.isfinite(thrust + tx + ty + tz):
+        f = self._f
+        status, rp_scale, yaw_scale, shift = self._mix(
+            thrust, tx, ty, tz, self.max_thrust_boost, self._cols, self._lim, f
+        )
+        if status == 0:
+            self.last_report = self._unsat
+            return _new_thrusts(w.time_s, f.copy(), False)
+        if status < 0:
             self.saturation_count += 1
             self.last_report = {"rp_scale": 0.0, "yaw_scale": 0.0, "thrust_shift_n": float("nan")}
             return MotorThrusts(w.time_s, self._hover.copy(), True)
-        lo, hi = self._lo, self._hi
-        f = [ct * thrust + cx * tx + cy * ty + cz * tz for ct, cx, cy, cz in self._cols]
-        ok = True
-        for i, fi in enumerate(f):
-            if fi < lo[i] or fi > hi[i]:
-                ok = False
-                break
-        if ok:
-            self.last_report = self._unsat
-            return MotorThrusts(w.time_s, np.array(f), False)
-        f, rp_scale, yaw_scale, shift = self._desaturate(thrust, tx, ty, tz)
         saturated = rp_scale < 1.0 - 1e-9 or yaw_scale < 1.0 - 1e-9 or abs(shift) > 1e-9
         self.last_report = {"rp_scale": rp_scale, "yaw_scale": yaw_scale, "thrust_shift_n": shift}
         if saturated:
             self.saturation_count += 1
-        return MotorThrusts(w.time_s, np.array(f), bool(saturated))
-
-    def _desaturate(self, thrust: float, tx: float, ty: float, tz: float) -> tuple[list[float], float, float, float]:
-        lo, hi, n = self._lo, self._hi, len(self._cols)
-        c = [col[0] for col in self._cols]
-        f0 = [ci * thrust for ci in c]
-        f_rp = [cx * tx + cy * ty for _ct, cx, cy, _cz in self._cols]
-        # 1. Largest roll/pitch scale s in [0, 1] for which a collective shift δ (along the thrust column c,
-        #    which changes T by δ and no torque) fits every rotor:
-        #    a_i - s·r_i <= δ <= b_j - s·r_j for all i, j, with a = (lo - f0)/c, b = (hi - f0)/c, r = f_rp/c,
-        #    and δ <= δ_up (the boost limit).
-        a = [(lo[i] - f0[i]) / c[i] for i in range(n)]
-        b = [(hi[i] - f0[i]) / c[i] for i in range(n)]
-        r = [f_rp[i] / c[i] for i in range(n)]
-        d_up = self.max_thrust_boost * max(thrust, 0.0)
-        s = 1.0
-        for i in range(n):
-            ai, ri = a[i], r[i]
-            if -ri > _EPS and (d_up - ai) / -ri < s:
-                s = (d_up - ai) / -ri
-            for j in range(n):
-                coef = r[j] - ri
-                if coef > _EPS and (b[j] - ai) / coef < s:
-                    s = (b[j] - ai) / coef
-        s = min(max(s, 0.0), 1.0)
-        d_lo = max(a[i] - s * r[i] for i in range(n))
-        d_hi = min(b[i] - s * r[i] for i in range(n))
-        if d_lo > d_hi:  # numerical corner: split the difference (the final clip keeps every rotor in range)
-            shift = 0.5 * (d_lo + d_hi)
-        else:  # as little thrust change as possible; past the boost only where a rotor limit forces it
-            shift = min(max(0.0, d_lo), d_hi)
-        f1 = [f0[i] + shift * c[i] + s * f_rp[i] for i in range(n)]
-        # 2. Yaw in the room left, without moving thrust or roll/pitch.
-        k = 1.0
-        for i, (_ct, _cx, _cy, cz) in enumerate(self._cols):
-            fy = cz * tz
-            if fy > _EPS:
-                k = min(k, (hi[i] - f1[i]) / fy)
-            elif fy < -_EPS:
-                k = min(k, (lo[i] - f1[i]) / fy)
-        k = min(max(k, 0.0), 1.0)
-        f = [min(max(f1[i] + k * self._cols[i][3] * tz, lo[i]), hi[i]) for i in range(n)]
-        return f, s, k, shift
+        return MotorThrusts(w.time_s, f.copy(), bool(saturated))

@@ -14,14 +14,17 @@ spin-down constant when it falls, dF/dt by finite difference between calls, and 
 
 from __future__ import annotations
 
-import math
-from bisect import bisect_right
-
 import numpy as np
 
+from quadlink.control._construct import fast_constructor
+from quadlink.control._kernels import entry as kernel_entry
 from quadlink.control.limits import rotor_thrust_limits
 from quadlink.samples import EscCommand, MotorThrusts
 from sitl.airframe import Airframe
+
+_F64 = np.dtype(np.float64)
+_STRIDES = (_F64.itemsize,)
+_new_command = fast_constructor(EscCommand)
 
 
 class MotorInverse:
@@ -43,9 +46,12 @@ class MotorInverse:
         self._u_tab = np.asarray(self.motor.inverse_us(self._f_tab), dtype=float)
         self._u_tab[0] = self.motor.spin_threshold_us if f_idle > 0 else self._u_tab[0]
         self._u_tab[-1] = self.motor.pwm_max_us
-        self._f_list, self._u_list = self._f_tab.tolist(), self._u_tab.tolist()
         self._pwm_min = float(self.motor.pwm_min_us)
         self._scale = self.scale.tolist()
+        self._scale_arr = np.ascontiguousarray(self.scale, dtype=float)
+        self._tab = np.ascontiguousarray(np.vstack([self._f_tab, self._u_tab]), dtype=float)
+        self._out = np.zeros(len(self._scale))  # the compiled lookup's output buffer
+        self._esc = kernel_entry("esc_us")
         self._fmin, self._fmax = self.f_min.tolist(), self.f_max.tolist()
         self._max_lead = (max_lead_fraction * self.f_max).tolist()
         self.reset()
@@ -67,11 +73,18 @@ class MotorInverse:
     def command(self, thrusts: MotorThrusts) -> EscCommand:
         """ESC command [µs] for the demanded rotor thrusts; a non-finite demand holds the last command."""
         f = thrusts.thrust_n
-        fl = f.tolist() if isinstance(f, np.ndarray) else [float(v) for v in f]
-        if len(fl) != len(self._scale) or not math.isfinite(sum(fl)):
+        # the compiled entry takes 1-D C-contiguous float64 only (strides (8,)); anything else is converted
+        if not (type(f) is np.ndarray and f.dtype is _F64 and f.strides == _STRIDES):
+            try:
+                f = np.array([float(v) for v in f], dtype=float)
+            except (TypeError, ValueError):
+                f = np.full(0, np.nan)
+        out = self._out
+        if not self._esc(f, self._scale_arr, self._tab, self._pwm_min, out):
             self.bad_inputs += 1
             return EscCommand(thrusts.time_s, self._last.copy())
         if self.lag_compensation:
+            fl = f.tolist()
             t = float(thrusts.time_s)
             prev = self._prev_f
             if prev is not None and t > self._prev_t:
@@ -83,23 +96,8 @@ class MotorInverse:
                     lead = min(max(lead, -self._max_lead[i]), self._max_lead[i])
                     cmd.append(min(max(fi + lead, self._fmin[i]), self._fmax[i]) if fi > 0.0 else fi)
                 self._prev_f, self._prev_t = fl, t
-                fl = cmd
+                self._esc(np.array(cmd), self._scale_arr, self._tab, self._pwm_min, out)  # finite: lead bounded
             else:
                 self._prev_f, self._prev_t = fl, t
-        us = self._us
-        self._last = np.array([us(fi / sc) for fi, sc in zip(fl, self._scale, strict=True)])
-        return EscCommand(thrusts.time_s, self._last)
-
-    def _us(self, f: float) -> float:
-        """Table lookup of the static inverse for one rotor at unit scale."""
-        if f <= 0.0:
-            return self._pwm_min
-        ft = self._f_list
-        if f <= ft[0]:
-            return self._u_list[0]
-        if f >= ft[-1]:
-            return self._u_list[-1]
-        j = bisect_right(ft, f)
-        f0, f1 = ft[j - 1], ft[j]
-        u0, u1 = self._u_list[j - 1], self._u_list[j]
-        return u0 + (u1 - u0) * (f - f0) / (f1 - f0)
+        self._last = last = out.copy()
+        return _new_command(thrusts.time_s, last)
