@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+
+from quadlink.cli.main import json_safe
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -18,16 +19,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="PNG", help="plot attitude and height against the references")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
-
-
-def _clean(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_clean(v) for v in o]
-    return o
 
 
 def _f(v, unit: str) -> str:
@@ -57,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
         plot(res, args.plot)
         out["plot"] = args.plot
     if args.json:
-        print(json.dumps(_clean(out)))
+        print(json.dumps(json_safe(out)))
         return 0
     ins = ", ".join(f"{k.split('/')[-1]} {v}" for k, v in res.inputs.items())
     print(f"quadlink estimate: {args.log} ({res.source}), estimator {res.estimator}, inputs {ins}")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 
 from quadlink import __version__
@@ -40,6 +41,17 @@ SUBCOMMANDS: dict[str, str] = {
 
 class UsageError(Exception):
     """Bad usage or bad input: exit code 2 with a one-line reason."""
+
+
+def json_safe(o):
+    """``o`` with NaN/inf floats replaced by None (JSON has neither), recursively through dicts and lists."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if isinstance(o, dict):
+        return {k: json_safe(v) for k, v in o.items()}
+    if isinstance(o, list):
+        return [json_safe(v) for v in o]
+    return o
 
 
 def build_parser() -> argparse.ArgumentParser:

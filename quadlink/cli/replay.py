@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
+
+from quadlink.cli.main import json_safe
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -23,16 +24,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                                       '{"lqr": {"max_height_m": 0.1}}}\'')
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
-
-
-def _clean(o):
-    if isinstance(o, float) and not math.isfinite(o):
-        return None
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, list):
-        return [_clean(v) for v in o]
-    return o
 
 
 def run(args: argparse.Namespace) -> int:
@@ -61,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     except LogError as exc:
         raise UsageError(str(exc)) from None
     if args.json:
-        print(json.dumps(_clean(rep.to_dict())))
+        print(json.dumps(json_safe(rep.to_dict())))
     else:
         n_in = sum(rep.inputs.values())
         sp = f"{rep.speed_x:.1f}x real time" if rep.speed_x else ""

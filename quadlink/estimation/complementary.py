@@ -15,12 +15,12 @@ import numpy as np
 from quadlink.estimation._ekf_kernels import quat_mul_exp
 from quadlink.estimation.config import ComplementaryConfig
 from quadlink.estimation.lpf import LowPassFilter
-from quadlink.estimation.tilt import RangeHeight, heading_from_mag, tilt_from_accel
+from quadlink.estimation.tilt import RangeHeight, SampleRouting, heading_from_mag, tilt_from_accel
 from quadlink.samples import BaroSample, GpsSample, ImuSample, MagSample, RangeSample, StateEstimate
 from sitl.rotations import euler_to_quat, quat_to_dcm, quat_to_euler, wrap_pi
 
 
-class ComplementaryFilter:
+class ComplementaryFilter(SampleRouting):
     """See the module docstring; same interface as ``Ekf``."""
 
     name = "complementary"
@@ -87,20 +87,6 @@ class ComplementaryFilter:
         elif not isinstance(sample, (BaroSample, GpsSample)):
             raise TypeError(f"ComplementaryFilter cannot use a {type(sample).__name__}")
         return self.estimate()
-
-    def update(self, sample) -> StateEstimate | None:
-        if isinstance(sample, ImuSample):
-            self.predict(sample)
-            return None
-        return self.correct(sample)
-
-    def process(self, sample) -> bool:
-        """Route any sample without returning an estimate (same interface as ``Ekf.process``)."""
-        if isinstance(sample, ImuSample):
-            self.predict(sample)
-        else:
-            self.correct(sample)
-        return True
 
     def estimate(self) -> StateEstimate:
         return StateEstimate(

@@ -50,6 +50,24 @@ def range_is_usable(r: RangeSample, tilt_cos: float, max_tilt_rad: float) -> boo
     )
 
 
+class SampleRouting:
+    """``update``/``process`` for estimators that have ``predict(imu)`` and ``correct(sample)`` (as ``Ekf``)."""
+
+    def update(self, sample) -> StateEstimate | None:
+        if isinstance(sample, ImuSample):
+            self.predict(sample)
+            return None
+        return self.correct(sample)
+
+    def process(self, sample) -> bool:
+        """Route any sample without returning an estimate (same interface as ``Ekf.process``)."""
+        if isinstance(sample, ImuSample):
+            self.predict(sample)
+        else:
+            self.correct(sample)
+        return True
+
+
 class RangeHeight:
     """Height from the rangefinder, h = r·cosφ·cosθ (tilt-compensated), low-pass filtered (Beard eq. 45),
     and v_d from its filtered derivative."""
@@ -74,7 +92,7 @@ class RangeHeight:
         return True
 
 
-class TiltEstimator:
+class TiltEstimator(SampleRouting):
     """Accelerometer-only tilt (seed 000) with gyro LPF rates (Beard eqs. 45-48) and rangefinder height.
 
     Roll/pitch come from the low-pass filtered accelerometer through ``tilt_from_accel`` (exact at rest,
@@ -134,20 +152,6 @@ class TiltEstimator:
         elif not isinstance(sample, (BaroSample, GpsSample)):
             raise TypeError(f"TiltEstimator cannot use a {type(sample).__name__}")
         return self.estimate()
-
-    def update(self, sample) -> StateEstimate | None:
-        if isinstance(sample, ImuSample):
-            self.predict(sample)
-            return None
-        return self.correct(sample)
-
-    def process(self, sample) -> bool:
-        """Route any sample without returning an estimate (same interface as ``Ekf.process``)."""
-        if isinstance(sample, ImuSample):
-            self.predict(sample)
-        else:
-            self.correct(sample)
-        return True
 
     def estimate(self) -> StateEstimate:
         e = np.array([self._phi, self._theta, self._psi])
