@@ -21,6 +21,7 @@ DEFAULT_CONNECT = {"px4-sitl": "tcpin:127.0.0.1:4560", "ardupilot-json": "udpin:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from quadlink.gcs.live import add_live_args
+    from quadlink.log.runlog import add_log_args
 
     p = sub.add_parser("hil", help="fly the built-in plant as the simulator of PX4 HITL, PX4 SITL or ArduPilot SITL")
     p.add_argument("--peer", required=True, choices=PEERS, help="what is on the other side")
@@ -50,6 +51,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor noise seed")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     add_live_args(p)
+    add_log_args(p)
     p.set_defaults(func=run)
 
 
@@ -108,9 +110,13 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         raise UsageError("--duration must be > 0")
     from quadlink.gcs.live import LiveSession
+    from quadlink.log.runlog import open_run_logger
 
     backend = build_backend(args)
+    links = [backend.link] if getattr(backend, "link", None) is not None else []  # ArduPilot JSON: no MAVLink
+    logger = open_run_logger(args, f"hil-{args.peer}", links=links, airframe=backend.airframe)
     stop = threading.Event()
+    stats = None
     live = LiveSession(args, f"quadlink hil {backend.name}", [backend.link] if hasattr(backend, "link") else [])
     live.watch_hil(backend)
     old = signal.signal(signal.SIGINT, lambda *_: stop.set()) if threading.current_thread() is threading.main_thread() \
@@ -127,6 +133,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         live.close()
         backend.close()
+        if logger is not None:
+            if stats is not None:
+                logger.add_metadata("hil_stats", {"stats": stats.as_dict()})
+            logger.close()
         if old is not None:
             signal.signal(signal.SIGINT, old)
     out = stats.as_dict()

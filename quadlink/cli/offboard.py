@@ -17,6 +17,7 @@ import sys
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from quadlink.gcs.live import add_live_args
+    from quadlink.log.runlog import add_log_args
 
     p = sub.add_parser("offboard", help="offboard EKF + LQR over MAVLink: IMU/rangefinder in, motor commands out")
     p.add_argument("--connect", required=True, help="connection to the vehicle, e.g. udpin:0.0.0.0:14540")
@@ -40,6 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     add_live_args(p)
+    add_log_args(p)
     p.set_defaults(func=run)
 
 
@@ -69,18 +71,32 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.connect}: {exc}") from None
     (link,) = open_links([args.connect], args, args.sysid, 191)
     from quadlink.gcs.live import LiveSession
+    from quadlink.log.runlog import open_run_logger
 
+    logger = open_run_logger(args, "offboard", links=[link], airframe=af)
     live = LiveSession(args, "quadlink offboard", [link], stream=sys.stderr if args.json else sys.stdout)
-    on_event = live.on_event
+    on_event, on_stage = live.on_event, None
+    if logger is not None:
+        topics = {"estimate": "/estimate/state", "setpoint": "/control/setpoint", "wrench": "/control/wrench",
+                  "thrusts": "/motors/thrust", "esc": "/motors/command"}
+
+        def on_event(t: float, name: str, detail: str = "") -> None:
+            live.on_event(t, name, detail)
+            logger.log_event({"time_s": t, "type": name, "detail": str(detail)}, t)
+
+        def on_stage(stage: str, sample) -> None:
+            logger.log_sample(topics.get(stage, f"/offboard/{stage}"), sample, getattr(sample, "time_s", 0.0))
 
     try:
         runner = OffboardRunner(link, af, estimator=args.estimator, controller=args.controller, rate_hz=args.rate,
                                 imu_rate_hz=args.imu_rate, range_rate_hz=args.range_rate,
                                 imu_message=args.imu_message, setpoint=Setpoint(time_s=0.0, pd_m=-args.height),
                                 output=args.output, arm=args.arm, target_system=args.target_system,
-                                max_pwm_us=args.max_pwm, on_event=on_event)
+                                max_pwm_us=args.max_pwm, on_event=on_event, on_stage=on_stage)
     except ValueError as exc:
         link.close()
+        if logger is not None:
+            logger.close()
         raise UsageError(str(exc)) from None
     reached_control = False
 
@@ -98,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         live.close()
         link.close()
+        if logger is not None:
+            logger.close()
     reached_control = reached_control or any(e[1] == "state" and e[2] == CONTROL for e in runner.events)
     summary["reached_control"] = reached_control
     if args.json:

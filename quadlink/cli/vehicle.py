@@ -15,6 +15,7 @@ import sys
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     from quadlink.gcs.live import add_live_args
+    from quadlink.log.runlog import add_log_args
 
     p = sub.add_parser("vehicle", help="run the built-in vehicle: a stand-in PX4 quadrotor over MAVLink")
     p.add_argument("--connect", action="append", required=True,
@@ -28,6 +29,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     add_live_args(p)
+    add_log_args(p)
     p.set_defaults(func=run)
 
 
@@ -63,7 +65,9 @@ def run(args: argparse.Namespace) -> int:
     gcs, sim = (links[:-1], links[-1]) if args.sim else (links, None)
 
     from quadlink.gcs.live import LiveSession
+    from quadlink.log.runlog import open_run_logger
 
+    logger = open_run_logger(args, "vehicle", links=links)
     live = LiveSession(args, f"quadlink vehicle sysid {args.sysid}", links, stream=sys.stderr if args.json else None)
     v = BuiltinVehicle(gcs, sim_link=sim, sysid=args.sysid, preflight_checks=not args.no_preflight,
                        on_event=live.on_event)
@@ -79,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         live.close()
         for ln in links:
             ln.close()
+        if logger is not None:
+            logger.close()
     st = v.status()
     if args.json:
         print(json.dumps(st))
