@@ -31,7 +31,7 @@ from scipy.stats import chi2
 from quadlink.estimation import _ekf_kernels as K
 from quadlink.estimation.config import EkfConfig
 from quadlink.estimation.lpf import LowPassFilter
-from quadlink.estimation.tilt import heading_from_mag, range_is_usable, tilt_from_accel
+from quadlink.estimation.tilt import SampleRouting, heading_from_mag, range_is_usable, tilt_from_accel
 from quadlink.samples import BaroSample, GpsSample, ImuSample, MagSample, RangeSample, StateEstimate
 from sitl.mocap import PositionSample
 from sitl.rotations import euler_to_quat
@@ -75,7 +75,7 @@ def default_drag_coefficient(airframe=None) -> float:
     return float(airframe.n_rotors * airframe.rotor_drag_n_s_m / airframe.mass_kg)
 
 
-class Ekf:
+class Ekf(SampleRouting):
     """Error-state EKF; see the module docstring. ``predict(imu)``, ``correct(sample)``, ``estimate()``."""
 
     name = "ekf"
@@ -545,13 +545,6 @@ class Ekf:
         except (TypeError, ValueError, IndexError):  # malformed fields (wrong shape, not numbers)
             self._dropped["malformed"] += 1
             return False
-
-    def update(self, sample) -> StateEstimate | None:
-        """Any sample: an ImuSample is predicted (returns None), others corrected (returns the estimate)."""
-        if isinstance(sample, ImuSample):
-            self.predict(sample)
-            return None
-        return self.correct(sample)
 
     def process(self, sample) -> bool:
         """Route any sample like ``update`` without building a StateEstimate (the hot-loop path); True if

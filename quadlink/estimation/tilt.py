@@ -51,7 +51,8 @@ def range_is_usable(r: RangeSample, tilt_cos: float, max_tilt_rad: float) -> boo
 
 
 class SampleRouting:
-    """``update``/``process`` for estimators that have ``predict(imu)`` and ``correct(sample)`` (as ``Ekf``)."""
+    """``update``/``process`` for estimators with ``predict(imu)`` and ``correct(sample)`` (``Ekf`` keeps a faster
+    ``process`` of its own)."""
 
     def update(self, sample) -> StateEstimate | None:
         if isinstance(sample, ImuSample):
