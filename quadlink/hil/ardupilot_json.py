@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadlink.hil.bridge import BridgeStats, PeriodSamples, SimVehicle
-from quadlink.hil.messages import default_channel_map
+from quadlink.hil.messages import resolve_channel_map
 from sitl.airframe import Airframe
 from sitl.samples import RangeSample
 
@@ -139,9 +139,8 @@ class ArduPilotJsonBackend:
         if imu_source not in ("sensors", "truth"):
             raise ValueError("imu_source must be 'sensors' or 'truth'")
         self.airframe = airframe
-        self.channel_map = tuple(channel_map) if channel_map is not None else default_channel_map(airframe.n_rotors)
-        if max(self.channel_map) >= 32:
-            raise ValueError("channel_map: ArduPilot sends at most 32 channels")
+        self.channel_map = resolve_channel_map(channel_map, airframe.n_rotors, 32,
+                                               "ArduPilot sends at most 32 channels")
         self._vehicle_args = {"physics_hz": physics_hz, "seed": seed, "sensor_overrides": sensor_overrides}
         # built now (loads the compiled kernels before ArduPilot waits on a reply), rebuilt on the first
         # packet if ArduPilot's frame rate is not the guess

@@ -221,6 +221,14 @@ def default_channel_map(n_rotors: int) -> tuple[int, ...]:
     return tuple(range(n_rotors))
 
 
+def resolve_channel_map(channel_map, n_rotors: int, n_channels: int, limit_msg: str) -> tuple[int, ...]:
+    """A backend's 0-based channel map: the given one (or the default), every channel below ``n_channels``."""
+    chans = tuple(channel_map) if channel_map is not None else default_channel_map(n_rotors)
+    if max(chans) >= n_channels:
+        raise ValueError(f"channel_map: {limit_msg}")
+    return chans
+
+
 def parse_channel_map(text: str | None, n_rotors: int, n_channels: int) -> tuple[int, ...]:
     """``"1,2,3,4"``: the 1-based output channel that drives each airframe rotor, in rotor order."""
     if text is None or text == "":

@@ -64,10 +64,8 @@ class Px4HitlBackend:
 
         self.airframe = airframe
         self.period_s = sensor_period_s(sensor_rate_hz)
-        self.channel_map = tuple(channel_map) if channel_map is not None else messages.default_channel_map(
-            airframe.n_rotors)
-        if max(self.channel_map) >= 16:
-            raise ValueError("channel_map: HIL_ACTUATOR_CONTROLS has 16 controls")
+        self.channel_map = messages.resolve_channel_map(channel_map, airframe.n_rotors, 16,
+                                                        "HIL_ACTUATOR_CONTROLS has 16 controls")
         spec = link.spec if link is not None else parse_connection(connect, baud=baud)
         self.vehicle = SimVehicle(airframe, period_s=self.period_s, physics_hz=physics_hz, seed=seed,
                                   sensor_overrides=sensor_overrides, imu_rate_hz=1.0 / self.period_s)

@@ -71,10 +71,8 @@ class Px4SitlBackend:
 
         self.airframe = airframe
         self.period_s = sensor_period_s(sensor_rate_hz)
-        self.channel_map = tuple(channel_map) if channel_map is not None else messages.default_channel_map(
-            airframe.n_rotors)
-        if max(self.channel_map) >= 16:
-            raise ValueError("channel_map: HIL_ACTUATOR_CONTROLS has 16 controls")
+        self.channel_map = messages.resolve_channel_map(channel_map, airframe.n_rotors, 16,
+                                                        "HIL_ACTUATOR_CONTROLS has 16 controls")
         if realtime_factor < 0:
             raise ValueError("realtime_factor must be >= 0 (0 = as fast as possible)")
         self.realtime_factor = realtime_factor
