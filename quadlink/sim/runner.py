@@ -215,15 +215,17 @@ def _warm_up(loop: ClosedLoop) -> None:
     """Compile the numba kernels of this configuration before the clock starts (once per process).
 
     With a cold numba cache (a fresh install) the first calls compile for several seconds; a throwaway
-    0.1 s run of a copy of the loop moves that out of the timed run, so ``realtime_factor`` measures the
-    loop. With a warm cache it costs a few milliseconds.
+    run of a copy of the loop, long enough to initialize the estimator and arm (so every kernel of the
+    estimator and controller has been called), moves that out of the timed run, so ``realtime_factor``
+    measures the loop. With a warm cache it costs a few tens of milliseconds.
     """
     key = (loop.controller_name, loop.estimator_name, loop.scenario.position_source)
     if key in _WARM:
         return
     _WARM.add(key)
-    ClosedLoop(loop.airframe, loop.scenario, controller=loop.controller_name, estimator=loop.estimator_name,
-               seed=loop.seed, physics_hz=loop.physics_hz, control_hz=loop.control_hz).run(0.1)
+    warm = ClosedLoop(loop.airframe, loop.scenario, controller=loop.controller_name, estimator=loop.estimator_name,
+                      seed=loop.seed, physics_hz=loop.physics_hz, control_hz=loop.control_hz)
+    warm.run(loop.scenario.arm_time_s + 0.3)
 
 
 def _sensor_topic(sample: Any) -> str:
