@@ -6,11 +6,14 @@
    setpoint, wrench, thrust, command, truth+tf, baro/mag/range), against mcap-python's ``Writer`` fed
    the same pre-encoded JSON (encoding excluded there, so it is a lower bound of its cost);
 2. logging overhead on the closed loop (``quadlink.sim.runner.ClosedLoop``, hover, LQR + EKF): wall and
-   CPU time with the in-process logger and with the writer process (``quadlink.log.procwriter``, the
-   ``quadlink sim`` default on 2+ cores; its CPU is reported separately) vs without (best of ``--repeats``);
-   the writer process lowers wall time only when a core is free (loadavg printed);
+   CPU time with the in-process logger (the ``quadlink sim`` default: row channels written in batches,
+   ``quadlink.sim.tick_log``; chunks compressed and written by its writer thread) and with the writer process
+   (``quadlink.log.procwriter``, opt-in with QUADLINK_LOG_PROCESS=1, JSON topics; its CPU is reported
+   separately) vs without (best of ``--repeats``); threads and processes help only when a core is free
+   (loadavg printed);
 3. replay speed [x real time] of a ``--replay-seconds`` closed-loop log with ``--check`` (estimator +
-   controller re-run): the loop's speed (``ReplayReport.speed_x``) and end to end by CPU time;
+   controller re-run), bulk (the default for a sim row log) and per message: the loop's speed
+   (``ReplayReport.speed_x``) and end to end (read + run + compare, wall and CPU);
 4. row write rate: per-row cost [µs] of ``RowWriter.append`` and ``RowWriter.extend`` (blocks of 2 and
    100 rows) for a 13-float IMU-like and a 45-float estimator-like row (``--rows`` rows, encode + write +
    close included), against ``log_sample`` of the JSON ``ImuSample`` / ``StateEstimate``; best of
@@ -147,8 +150,10 @@ def bench_closed_loop(sim_s: float, repeats: int, tmp: Path) -> dict:
     return out
 
 
-def bench_replay(sim_s: float, tmp: Path) -> dict:
-    """Log a ``sim_s`` closed-loop run (in-process logger), replay it with ``--check``."""
+def bench_replay(sim_s: float, tmp: Path, repeats: int = 3) -> dict:
+    """Log a ``sim_s`` closed-loop run (in-process logger), replay it with ``--check``: the bulk row replay
+    (``quadlink.log.replay_rows``, what ``quadlink replay`` takes for such a log; best of ``repeats``) and the
+    per-message path (``bulk=False``) on the same file."""
     import argparse as ap
 
     from quadlink.log.replay import replay_log
@@ -164,12 +169,22 @@ def bench_replay(sim_s: float, tmp: Path) -> dict:
     lg = open_sim_logger(log, airframe=af, args=args, signals=False, process=False)
     ClosedLoop(af, make_scenario("hover"), seed=0, logger=lg).run(sim_s)
     lg.close()
-    c0, t0 = time.process_time(), time.perf_counter()
-    rep = replay_log(log)
-    cpu, wall = time.process_time() - c0, time.perf_counter() - t0
-    return {"replay_ok": rep.ok, "replay_log_s": rep.log_duration_s, "replay_loop_wall_s": rep.wall_s,
-            "replay_speed_x": rep.speed_x, "end_to_end_wall_s": wall, "end_to_end_cpu_s": cpu,
-            "end_to_end_speed_x_cpu": rep.log_duration_s / cpu if cpu > 0 else None}
+    replay_log(log, bulk=True)  # warm-up: imports, numba caches, the controller design
+    out: dict = {}
+    for mode, bulk in (("bulk", True), ("per_message", False)):  # the default takes bulk for a sim row log
+        best = None
+        for _ in range(repeats if bulk else 1):
+            c0, t0 = time.process_time(), time.perf_counter()
+            rep = replay_log(log, bulk=bulk)
+            cpu, wall = time.process_time() - c0, time.perf_counter() - t0
+            if best is None or wall < best[2]:
+                best = (rep, cpu, wall)
+        rep, cpu, wall = best
+        out[mode] = {"replay_ok": rep.ok, "replay_log_s": rep.log_duration_s, "replay_loop_wall_s": rep.wall_s,
+                     "replay_speed_x": rep.speed_x, "end_to_end_wall_s": wall, "end_to_end_cpu_s": cpu,
+                     "end_to_end_speed_x": rep.log_duration_s / wall if wall > 0 else None,
+                     "end_to_end_speed_x_cpu": rep.log_duration_s / cpu if cpu > 0 else None}
+    return out
 
 
 IMU_ROW = RowSchema("quadlink_msgs/msg/ImuRow", [("time_s", "float64", 1), ("gyro_frd_rad_s", "float64", 3),
@@ -283,10 +298,10 @@ def main() -> int:
         print(f"{'machine':46s} {c['free_cores_hint']}")
     else:
         print(f"closed loop: {c['mode']}")
-    if r:
-        print(f"{'replay --check loop speed [x real time]':46s} {r['replay_speed_x']:.1f} (ok={r['replay_ok']}, "
-              f"{r['replay_log_s']:.0f} s log)")
-        print(f"{'replay end to end (read+run+check), by CPU [x]':46s} {r['end_to_end_speed_x_cpu']:.1f}")
+    for mode, x in r.items():
+        print(f"{'replay --check ' + mode + ': loop / end to end [x]':46s} {x['replay_speed_x']:.1f} / "
+              f"{x['end_to_end_speed_x']:.1f} (ok={x['replay_ok']}, {x['replay_log_s']:.0f} s log; end to end = "
+              f"read + run + check, wall)")
     print_rows(res["rows"])
     print(json.dumps(res))
     return 0

@@ -1,8 +1,9 @@
-"""Fast constructors for the frozen, slotted sample dataclasses the control chain emits every tick.
+"""Fast constructors for the frozen, slotted sample dataclasses built every tick (control chain, replay).
 
-A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__`` (~1 µs for three fields);
-these build the same object (same class, same field values, equal and picklable as usual) by
-``__new__`` and the slots' own setters, in about half that. Only for plain slotted dataclasses without
+A frozen dataclass's ``__init__`` sets each field through ``object.__setattr__`` (~1 µs for three fields,
+~3 µs for a Setpoint's seven); these build the same object (same class, same field values, equal and picklable
+as usual) by ``__new__`` and the slots' own setters, in about a third of that: one generated function per
+class, taking every field positionally. Only for plain slotted dataclasses without
 ``__post_init__`` or defaults to compute; anything else gets its ordinary constructor.
 """
 
@@ -18,27 +19,11 @@ def fast_constructor(cls: type) -> Callable[..., Any]:
     if not dataclasses.is_dataclass(cls) or hasattr(cls, "__post_init__") or "__slots__" not in cls.__dict__:
         return cls
     fields = [f for f in dataclasses.fields(cls) if f.init]
-    if len(fields) != len(dataclasses.fields(cls)) or len(fields) not in (2, 3):
+    if len(fields) != len(dataclasses.fields(cls)) or not fields:
         return cls
-    setters = [getattr(cls, f.name).__set__ for f in fields]
-    new = object.__new__
-    if len(fields) == 2:
-        s0, s1 = setters
-
-        def make2(a: Any, b: Any) -> Any:
-            obj = new(cls)
-            s0(obj, a)
-            s1(obj, b)
-            return obj
-
-        return make2
-    s0, s1, s2 = setters
-
-    def make3(a: Any, b: Any, c: Any) -> Any:
-        obj = new(cls)
-        s0(obj, a)
-        s1(obj, b)
-        s2(obj, c)
-        return obj
-
-    return make3
+    args = ", ".join(f"a{i}" for i in range(len(fields)))
+    body = "".join(f"    s{i}(obj, a{i})\n" for i in range(len(fields)))
+    ns: dict[str, Any] = {f"s{i}": getattr(cls, f.name).__set__ for i, f in enumerate(fields)}
+    ns.update(new=object.__new__, cls=cls)
+    exec(f"def make({args}):\n    obj = new(cls)\n{body}    return obj\n", ns)  # noqa: S102 - generated, no input
+    return ns["make"]

@@ -274,6 +274,7 @@ def _row_schema(schema: SchemaInfo | None, message_encoding: str) -> RowSchema |
 
 
 _ESTIMATE_ROW_TYPE = "quadlink_msgs/msg/EstimateRow"  # quadlink.log.sample_rows.ESTIMATE_ROW_TYPE
+_RANGE_ROW_TYPE = "quadlink_msgs/msg/RangeSample"  # quadlink.log.sample_rows.RANGE_ROW_TYPE
 
 
 def decode_message(ch: ChannelInfo, data: bytes) -> dict:
@@ -296,6 +297,10 @@ def decode_message(ch: ChannelInfo, data: bytes) -> dict:
                 return estimate_dict_from_row(d)
             except (KeyError, ValueError) as exc:
                 raise LogError(f"message on {ch.topic}: not an estimate row: {exc}") from None
+        if ch.rows.name == _RANGE_ROW_TYPE and "status_code" in d:  # the status as its name, as in JSON
+            from quadlink.log.sample_rows import range_dict_from_row
+
+            return range_dict_from_row(d)
         return d
     return {"raw": data}
 
@@ -436,7 +441,7 @@ def _gather(raw: np.ndarray, offsets: np.ndarray, rs: int) -> np.ndarray:
 
 
 def load_rows_many(path: str | Path, topics: list[str] | tuple[str, ...], *,
-                   allow_truncated: bool = False) -> dict[str, RowTable]:
+                   allow_truncated: bool = False, contents: LogContents | None = None) -> dict[str, RowTable]:
     """Several row channels of one file in one pass: ``{topic: RowTable}`` (topics absent from the file
     are absent from the result; a topic that is not a row channel raises LogError).
 
@@ -444,8 +449,11 @@ def load_rows_many(path: str | Path, topics: list[str] | tuple[str, ...], *,
     (quadlink writes them, so do most writers) and gathered as one ``(n, record size)`` byte array
     viewed through the schema's structured dtype; a chunk without index records is scanned record by
     record (headers only). A truncated file raises LogTruncatedError unless ``allow_truncated``.
+    ``contents`` (optional) is filled with the schemas, channels, metadata and attachments found.
     """
     sc = McapScanner(path)
+    if contents is not None:
+        sc.contents = contents
     data = sc._data
     mv = memoryview(data)
     want = set(topics)

@@ -331,19 +331,44 @@ def _mavlink_inputs(messages: list[tuple[str, float, dict]]) -> dict[int, list[t
     return out
 
 
-def replay_log(path: str | Path, *, check: bool = True, tolerance: float = 1e-9, speed: float | None = None,
-               out_conn: str | None = None, overrides: dict | None = None,
-               pipeline: ReplayPipeline | None = None) -> ReplayReport:
-    """Replay ``path`` through ``pipeline`` (default: built from the log's metadata) and compare."""
-    contents = LogContents()
-    messages = list(read_log(path, contents=contents, order="auto"))  # the order the run logged in
-    meta_raw = contents.metadata.get("quadlink", {})
+def _metadata(contents: LogContents) -> dict[str, Any]:
+    """The ``quadlink`` metadata record, values JSON-decoded where they are JSON."""
     meta: dict[str, Any] = {}
-    for k, v in meta_raw.items():
+    for k, v in contents.metadata.get("quadlink", {}).items():
         try:
             meta[k] = _loads(v)
         except ValueError:
             meta[k] = v
+    return meta
+
+
+def replay_log(path: str | Path, *, check: bool = True, tolerance: float = 1e-9, speed: float | None = None,
+               out_conn: str | None = None, overrides: dict | None = None,
+               pipeline: ReplayPipeline | None = None, bulk: bool | None = None) -> ReplayReport:
+    """Replay ``path`` through ``pipeline`` (default: built from the log's metadata) and compare.
+
+    ``bulk`` (default: when it applies) replays a row log of ``quadlink sim`` through ``replay_rows`` — the
+    same stages and numbers, read and compared as arrays; False forces the per-message path."""
+    if bulk is not False and pipeline is None and speed is None and out_conn is None:
+        from quadlink.log.replay_rows import replay_rows
+
+        def build(meta: dict, contents: LogContents, arm: float | None) -> StagePipeline:
+            try:
+                return pipeline_from_metadata(meta, contents, overrides=overrides, arm_time_s=arm)
+            except (ValueError, KeyError, OSError) as exc:
+                raise LogError(f"{path}: cannot build the replay pipeline from the log's metadata: {exc}") from None
+
+        rep = replay_rows(path, check=check, tolerance=tolerance, overrides=overrides, report_cls=ReplayReport,
+                          check_cls=TopicCheck, meta_of=_metadata, pipeline_of=build)
+        if rep is not None:
+            if check and not rep.topics:
+                raise LogError(f"{path}: nothing to check (no {', '.join(CHECK_TOPICS)} recorded)")
+            return rep
+        if bulk:
+            raise LogError(f"{path}: not a row log of quadlink sim (bulk replay needs row sensors and ticks)")
+    contents = LogContents()
+    messages = list(read_log(path, contents=contents, order="auto"))  # the order the run logged in
+    meta = _metadata(contents)
     has_sensors = any(tp.startswith("/sensors/") for tp, _t, _m in messages)
     first_wrench = next((t for tp, t, _m in messages if tp == "/control/wrench"), None)
     if pipeline is None:

@@ -1,17 +1,25 @@
 """Row channels of the closed loop's high-rate samples: one CDR row schema per sample dataclass.
 
-The loop logs IMU samples, estimates, setpoints, wrenches, motor thrusts, ESC commands and plant truth as
-fixed-size ROS 2 CDR rows (``quadlink.log.rows``) instead of JSON: ~10x cheaper per message, read by Foxglove, and
-decoded by ``quadlink.log.reader`` into the very dict the JSON channel gave (the field names and order are
-the dataclass's, arrays as lists; the estimate row is rebuilt into the ``StateEstimate`` dict), so every
-consumer — replay, report, ``quadlink estimate``, ``quadlink log`` — reads both.
+The loop logs IMU, baro, magnetometer, GPS and rangefinder samples, estimates, setpoints, wrenches, motor
+thrusts, ESC commands and plant truth as fixed-size ROS 2 CDR rows (``quadlink.log.rows``) instead of JSON: ~10x
+cheaper per message, read by Foxglove, and decoded by ``quadlink.log.reader`` into the dict the JSON channel
+gave (the field names are the dataclass's, arrays as lists, a None truth array as NaNs; the estimate row is
+rebuilt into the ``StateEstimate`` dict, the range status code into its name), so every consumer — replay,
+report, ``quadlink estimate``, ``quadlink log`` — reads both.
 """
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
 from quadlink.log.rows import RowSchema
+from sitl.sensors.rangefinder import RANGE_STATUS
+
+RANGE_ROW_TYPE = "quadlink_msgs/msg/RangeSample"
+_RANGE_CODE = {name: i for i, name in enumerate(RANGE_STATUS)}
 
 # topic -> (ROS 2 type name, fields as (name, ros2 type, count); "n" = one per rotor)
 _LAYOUTS: dict[str, tuple[str, tuple[tuple[str, str, int | str], ...]]] = {
@@ -31,8 +39,56 @@ _LAYOUTS: dict[str, tuple[str, tuple[tuple[str, str, int | str], ...]]] = {
         ("time_s", "float64", 1), ("state", "float64", 12), ("quat_wxyz", "float64", 4),
         ("vel_ned_m_s", "float64", 3), ("accel_ned_m_s2", "float64", 3), ("specific_force_frd_m_s2", "float64", 3),
         ("motor_thrust_n", "float64", "n"), ("wind_ned_m_s", "float64", 3), ("on_ground", "bool", 1))),
+    "/sensors/baro": ("quadlink_msgs/msg/BaroSample", (
+        ("time_s", "float64", 1), ("pressure_hpa", "float64", 1), ("temperature_c", "float64", 1),
+        ("pressure_altitude_m", "float64", 1), ("truth_pressure_hpa", "float64", 1))),
+    "/sensors/mag": ("quadlink_msgs/msg/MagSample", (
+        ("time_s", "float64", 1), ("mag_frd_gauss", "float64", 3), ("truth_mag_frd_gauss", "float64", 3))),
+    "/sensors/gps": ("quadlink_msgs/msg/GpsSample", (
+        ("time_s", "float64", 1), ("lat_deg", "float64", 1), ("lon_deg", "float64", 1), ("alt_m", "float64", 1),
+        ("vel_ned_m_s", "float64", 3), ("fix_type", "int32", 1), ("eph_m", "float64", 1), ("epv_m", "float64", 1),
+        ("satellites", "int32", 1), ("truth_pos_ned_m", "float64", 3), ("truth_vel_ned_m_s", "float64", 3))),
+    "/sensors/range": (RANGE_ROW_TYPE, (
+        ("time_s", "float64", 1), ("range_m", "float64", 1), ("valid", "bool", 1), ("status_code", "uint8", 1),
+        ("min_range_m", "float64", 1), ("max_range_m", "float64", 1), ("truth_range_m", "float64", 1),
+        ("truth_outlier", "bool", 1))),
 }
 ESTIMATE_ROW_TYPE = "quadlink_msgs/msg/EstimateRow"
+SENSOR_ROW_TOPICS = ("/sensors/baro", "/sensors/mag", "/sensors/gps", "/sensors/range")
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def _vec(v: Any) -> list[float]:
+    return _NAN3 if v is None else v.tolist()
+
+
+def sensor_rows(topic: str, samples: list[Any]) -> np.ndarray:
+    """Rows (n, width) of the ``/sensors/baro|mag|gps|range`` samples (a None truth array -> NaNs; the range
+    status as its ``sitl.sensors.rangefinder.RANGE_STATUS`` index)."""
+    if topic == "/sensors/baro":
+        vals = [(s.time_s, s.pressure_hpa, s.temperature_c, s.pressure_altitude_m, s.truth_pressure_hpa)
+                for s in samples]
+    elif topic == "/sensors/mag":
+        vals = [(s.time_s, *s.mag_frd_gauss.tolist(), *_vec(s.truth_mag_frd_gauss)) for s in samples]
+    elif topic == "/sensors/gps":
+        vals = [(s.time_s, s.lat_deg, s.lon_deg, s.alt_m, *s.vel_ned_m_s.tolist(), s.fix_type, s.eph_m, s.epv_m,
+                 s.satellites, *_vec(s.truth_pos_ned_m), *_vec(s.truth_vel_ned_m_s)) for s in samples]
+    elif topic == "/sensors/range":
+        code = _RANGE_CODE
+        vals = [(s.time_s, s.range_m, s.valid, code.get(s.status, 255), s.min_range_m, s.max_range_m,
+                 s.truth_range_m, s.truth_outlier) for s in samples]
+    else:
+        raise KeyError(f"{topic}: not a sensor row topic ({', '.join(SENSOR_ROW_TOPICS)})")
+    return np.array(vals, dtype=float).reshape(len(samples), -1)
+
+
+def range_dict_from_row(d: dict) -> dict:
+    """A decoded range row as the JSON ``RangeSample`` message (``status_code`` back to ``status``)."""
+    code = d.pop("status_code")
+    out = {"time_s": d["time_s"], "range_m": d["range_m"], "valid": d["valid"],
+           "status": RANGE_STATUS[code] if code < len(RANGE_STATUS) else f"code {code}"}
+    out.update(d)
+    return out
 ROW_TOPICS = (*_LAYOUTS, "/estimate/state")
 
 

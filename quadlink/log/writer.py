@@ -47,6 +47,7 @@ import itertools
 import json
 import math
 import os
+import queue
 import signal
 import struct
 import sys
@@ -63,7 +64,6 @@ from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -96,6 +96,9 @@ except ImportError:  # pragma: no cover
 
 MAGIC = b"\x89MCAP0\r\n"
 RAW_MAVLINK_ENCODING = "mavlink"
+_CHUNK_HDR = struct.Struct("<BQQQQII")  # Chunk record up to its compression string: opcode, length, start, end,
+# uncompressed size, uncompressed CRC, length of the compression string
+_U64 = struct.Struct("<Q")
 _MSG_HDR = struct.Struct("<BQHIQQ")  # Message record: opcode, length, channel_id, sequence, log_time, publish_time
 _OP_MESSAGE, _OP_MESSAGE_INDEX, _OP_SCHEMA, _OP_CHANNEL = 0x05, 0x07, 0x03, 0x04
 _OP_CHUNK, _OP_ATTACHMENT, _OP_METADATA = 0x06, 0x09, 0x0C
@@ -370,6 +373,10 @@ class McapLogger:
         self._queue: list[tuple[_Chan, int, Any, int]] = []  # (channel, log time [ns], sample, sequence)
         self._seq = itertools.count(1)  # MCAP sequence: one counter over all channels, taken at call time
         self._row_writers: list[RowWriter] = []
+        self._close_hooks: list[Any] = []
+        self._wq: queue.Queue = queue.Queue(maxsize=8)  # (chunk job, sync) for the writer thread
+        self._wthread: threading.Thread | None = None
+        self._werr: BaseException | None = None
         self._row_texts: dict[str, str] = {}
         self._in_rows = False
         self._batch = max(1, int(batch))
@@ -400,9 +407,19 @@ class McapLogger:
             self.log_text("quadlink log started", level=2, name="quadlink.log", time_s=0.0)
         self._thread = threading.Thread(target=self._flusher, name="mcap-flush", daemon=True)
         self._thread.start()
+        self._wthread = threading.Thread(target=self._writer, name="mcap-write", daemon=True)
+        self._wthread.start()
 
     # ------------------------------------------------------------- low level
     def _write_raw(self, data: bytes | bytearray) -> None:
+        """Write a record from the caller's thread, after the writer thread's pending chunks (nothing once the
+        file is finished: a channel first used after ``close()`` is not written, its messages are dropped)."""
+        self._sync_writer()
+        if self._fh.closed:
+            return
+        self._put(data)
+
+    def _put(self, data: bytes | bytearray) -> None:
         self._fh.write(data)
         self._pos += len(data)
 
@@ -473,9 +490,66 @@ class McapLogger:
             finally:
                 self._in_rows = False
         if self._buf:
-            raw = bytes(self._buf)
-            comp = self.compression
+            raw = self._buf
             rows = any(c.rows is not None for c in self._chunk_chans)
+            parts = []
+            for ch in sorted(self._chunk_chans, key=lambda c: c.id):
+                parts.append((ch.id, _message_index(ch)))
+                ch.index = []
+                ch.row_index = []
+            job = (raw, self._chunk_t0, self._chunk_t1, rows, parts)
+            self._t_min = min(self._t_min, self._chunk_t0)
+            self._t_max = max(self._t_max, self._chunk_t1)
+            self._chunk_chans = []
+            self._buf = bytearray()
+            self._chunk_t0, self._chunk_t1 = 2**64 - 1, 0
+        else:
+            job = None
+        if sync:
+            self._last_flush = time.monotonic()
+        self._submit(job, sync)
+
+    # ------------------------------------------------------------- chunk writer thread
+    def _submit(self, job: tuple | None, sync: bool) -> None:
+        """Hand a finished chunk (and/or a flush + fsync) to the writer thread: compression, CRC and the file
+        writes release the GIL, so they overlap with the caller's loop on another core. In order."""
+        if self._wthread is None or not self._wthread.is_alive():
+            self._write_job(job, sync)  # no thread (closing, or it died): write here
+            return
+        self._wq.put((job, sync))
+
+    def _writer(self) -> None:
+        while True:
+            item = self._wq.get()
+            try:
+                if item is None:
+                    return
+                self._write_job(*item)
+            except BaseException as exc:  # noqa: BLE001 - reported by close()
+                if self._werr is None:
+                    self._werr = exc
+            finally:
+                self._wq.task_done()
+
+    def _stop_writer(self) -> None:
+        t, self._wthread = self._wthread, None
+        if t is not None and t.is_alive():
+            self._wq.put(None)
+            t.join()
+        self._sync_writer()
+
+    def _sync_writer(self) -> None:
+        """Wait until the writer thread has written everything handed to it (before any other file write)."""
+        if self._wthread is not None:
+            self._wq.join()
+        if self._werr is not None:
+            exc, self._werr = self._werr, None
+            raise LoggerError(f"cannot write {self.path}: {exc}") from exc
+
+    def _write_job(self, job: tuple | None, sync: bool) -> None:
+        if job is not None:
+            raw, t0, t1, rows, parts = job
+            comp = self.compression
             if comp and rows and _lz4 is not None and len(raw) > 2 * _PROBE \
                     and len(_lz4.compress(raw[:_PROBE])) > 0.9 * _PROBE:
                 comp = ""  # binary rows that do not compress (noisy floats): store, do not pay for nothing
@@ -484,41 +558,31 @@ class McapLogger:
             elif comp == "zstd":
                 data = _zstd.compress(raw)
             else:
-                data = raw
-            chunk = Chunk(message_start_time=self._chunk_t0, message_end_time=self._chunk_t1,
-                          uncompressed_size=len(raw), uncompressed_crc=zlib.crc32(raw),
-                          compression=comp, data=data)
+                data = raw  # written as it is (no copies: a chunk is ~0.5 MB, each copy ~0.3 ms)
             start = self._pos
-            chunk.write(self._rb)
-            self._emit()
+            cb = comp.encode()
+            # the Chunk record (opcode 0x06): start/end time, uncompressed size and CRC, compression, records
+            self._put(_CHUNK_HDR.pack(_OP_CHUNK, 8 + 8 + 8 + 4 + 4 + len(cb) + 8 + len(data), t0, t1, len(raw),
+                                      zlib.crc32(raw), len(cb)) + cb + _U64.pack(len(data)))
+            self._put(data)
             chunk_len = self._pos - start
-            idx_start = self._pos
             offsets: dict[int, int] = {}
-            parts = []
-            for ch in sorted(self._chunk_chans, key=lambda c: c.id):
-                offsets[ch.id] = idx_start + sum(len(p) for p in parts)
-                parts.append(_message_index(ch))
-                ch.index = []
-                ch.row_index = []
-            idx = b"".join(parts)
-            self._write_raw(idx)
+            o = self._pos
+            for cid, part in parts:
+                offsets[cid] = o
+                o += len(part)
+            idx = b"".join(p for _c, p in parts)
+            self._put(idx)
             self._chunk_indexes.append(ChunkIndex(
-                message_start_time=self._chunk_t0, message_end_time=self._chunk_t1, chunk_start_offset=start,
+                message_start_time=t0, message_end_time=t1, chunk_start_offset=start,
                 chunk_length=chunk_len, message_index_offsets=offsets, message_index_length=len(idx),
                 compression=comp, compressed_size=len(data), uncompressed_size=len(raw)))
-            self._t_min = min(self._t_min, self._chunk_t0)
-            self._t_max = max(self._t_max, self._chunk_t1)
-            self._chunk_chans = []
-            self._buf = bytearray()
-            self._chunk_t0, self._chunk_t1 = 2**64 - 1, 0
         self._fh.flush()
-        if sync:
-            if self.fsync:
-                try:
-                    os.fsync(self._fh.fileno())
-                except OSError:
-                    pass
-            self._last_flush = time.monotonic()
+        if sync and self.fsync:
+            try:
+                os.fsync(self._fh.fileno())
+            except OSError:
+                pass
 
     def _drain(self) -> None:
         """Encode and append the queued messages, in order (caller holds the lock).
@@ -594,6 +658,7 @@ class McapLogger:
                         self._finalize_chunk(sync=True)
 
     def _add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._sync_writer()
         start = self._pos
         Metadata(name=name, metadata=data).write(self._rb)
         self._emit()
@@ -609,6 +674,7 @@ class McapLogger:
             self._finalize_chunk(sync=False)
             t = max(0, int(round(time_s * 1e9)))
             mt = media_type or _media_type(name)
+            self._sync_writer()
             start = self._pos
             ct = time.time_ns()
             Attachment(create_time=ct, log_time=t, name=name, media_type=mt, data=bytes(data)).write(self._rb)
@@ -638,13 +704,31 @@ class McapLogger:
             return self._channel(topic, "quadlink.Event", S.EVENT)
         return self._channel(topic, "object", S.GENERIC_OBJECT)
 
-    def log_sample(self, topic: str, sample: Any, log_time_s: float) -> None:
+    def take_sequences(self, n: int) -> int:
+        """Reserve ``n`` consecutive MCAP sequence numbers of the logger's counter; returns the first.
+
+        For a caller that logs a batch later than it happened (``quadlink.sim.tick_log``): it passes the
+        reserved numbers as ``seq`` to ``log_sample`` / ``RowWriter.extend`` so call order is kept."""
+        if n <= 0:
+            return next(self._seq) if n == 0 else 0  # n == 0: a number nobody uses (harmless gap)
+        return next(itertools.islice(self._seq, n - 1, None)) - (n - 1)  # n numbers in one C call
+
+    def add_close_hook(self, fn: Any) -> None:
+        """``fn()`` runs first in ``close()`` (also a signal's close): a deferred producer's last flush."""
+        self._close_hooks.append(fn)
+
+    def remove_close_hook(self, fn: Any) -> None:
+        if fn in self._close_hooks:
+            self._close_hooks.remove(fn)
+
+    def log_sample(self, topic: str, sample: Any, log_time_s: float, seq: int | None = None) -> None:
         """Log any sample dataclass (or JSON-able dict) on ``topic`` at ``log_time_s`` [s].
 
         Dataclass samples are queued and encoded in batches of ``batch`` (they are frozen; their arrays
         must not be mutated afterwards; dict/list fields are copied at log time); dicts are encoded at
         once. File order = call order. The queue append is lock-free (atomic under the GIL); draining
-        takes the lock, shared with the idle-flush thread.
+        takes the lock, shared with the idle-flush thread. ``seq``: a number from ``take_sequences``
+        (default: the next of the counter; a TruthState then also reserves the next for its ``/tf``).
         """
         ch = self._topics.get(topic)
         if ch is None:
@@ -665,9 +749,10 @@ class McapLogger:
             self._dropped_after_close += 1
             return
         q = self._queue
-        seq = next(self._seq)
-        if ch.tf:
-            next(self._seq)  # reserved for the /tf message this truth sample may publish
+        if seq is None:
+            seq = next(self._seq)
+            if ch.tf:
+                next(self._seq)  # reserved for the /tf message this truth sample may publish
         if ch.defer:
             q.append((ch, int(log_time_s * 1e9 + 0.5) if log_time_s > 0 else 0,
                       sample if ch.snap is None else ch.snap(sample), seq))
@@ -721,18 +806,79 @@ class McapLogger:
     def log_truth_tf(self, time_s: float, pos_ned_m: np.ndarray, quat_wxyz: np.ndarray) -> None:
         """The ``/tf`` a logged ``/truth/state`` publishes (if ``tf``, at most ``tf_hz``), for truth logged as a
         row channel: call it right after the truth row, as ``log_sample`` does for a TruthState."""
-        if not self.tf:
-            return
-        t_ns = int(time_s * 1e9 + 0.5) if time_s > 0 else 0  # as log_sample
-        if t_ns >= self._tf_next_ns:
-            self._tf_next_ns = t_ns + self._tf_min_dt_ns - 1000  # 1 µs slack for float rounding, as log_sample
+        if self.tf_due(time_s):
             self.log_tf(time_s, pos_ned_m, quat_wxyz)
 
-    def log_tf(self, time_s: float, pos_ned_m: np.ndarray, quat_wxyz: np.ndarray, child: str = "base_link") -> None:
+    def tf_select(self, time_s: list[float]) -> list[bool]:
+        """``tf_due`` of each of the truth times ``time_s`` in turn (one call for a batch)."""
+        if not self.tf:
+            return [False] * len(time_s)
+        nxt, dt = self._tf_next_ns, self._tf_min_dt_ns - 1000
+        out = []
+        for t in time_s:
+            t_ns = int(t * 1e9 + 0.5) if t > 0 else 0
+            due = t_ns >= nxt
+            if due:
+                nxt = t_ns + dt
+            out.append(due)
+        self._tf_next_ns = nxt
+        return out
+
+    def tf_due(self, time_s: float) -> bool:
+        """Whether a truth sample at ``time_s`` publishes ``/tf`` (``tf`` on, at most ``tf_hz``); True takes
+        the slot: the caller logs that ``/tf`` (``log_tf``)."""
+        if not self.tf:
+            return False
+        t_ns = int(time_s * 1e9 + 0.5) if time_s > 0 else 0  # as log_sample
+        if t_ns < self._tf_next_ns:
+            return False
+        self._tf_next_ns = t_ns + self._tf_min_dt_ns - 1000  # 1 µs slack for float rounding, as log_sample
+        return True
+
+    def log_tf(self, time_s: float, pos_ned_m: np.ndarray, quat_wxyz: np.ndarray, child: str = "base_link",
+               seq: int | None = None) -> None:
         """Vehicle pose on ``/tf`` as ``foxglove.FrameTransform`` (world ENU <- child FLU)."""
         if self._tf_chan is None:
             self._tf_chan = self._channel("/tf", "foxglove.FrameTransform", S.FOXGLOVE_FRAME_TRANSFORM)
-        self.log_sample("/tf", self._tf_msg(time_s, pos_ned_m, quat_wxyz, child), time_s)
+        self.log_sample("/tf", self._tf_msg(time_s, pos_ned_m, quat_wxyz, child), time_s, seq)
+
+    def log_tf_many(self, time_s: np.ndarray, pos_ned_m: np.ndarray, quat_wxyz: np.ndarray, seq: np.ndarray,
+                    child: str = "base_link") -> None:
+        """``log_tf`` of n poses at once — times (n,) [s], positions (n, 3) NED [m], quaternions (n, 4), MCAP
+        sequence numbers (n,) — the same messages, built from one vectorized ``ned_to_enu_pose``."""
+        n = len(time_s)
+        if not n:
+            return
+        if self._tf_chan is None:
+            self._tf_chan = self._channel("/tf", "foxglove.FrameTransform", S.FOXGLOVE_FRAME_TRANSFORM)
+        ch = self._tf_chan
+        p = np.asarray(pos_ned_m, dtype=float)
+        q = np.asarray(quat_wxyz, dtype=float)
+        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        r = np.stack([_S2 * (x + y), _S2 * (x - y), _S2 * (w - z), _S2 * (w + z)], axis=1)  # as _tf_msg
+        r[r[:, 3] < 0] *= -1.0
+        vals = np.hstack([p[:, 1:2], p[:, 0:1], -p[:, 2:3], r])  # translation ENU, rotation x y z w
+        ok = np.isfinite(vals).all(axis=1).tolist()
+        t_s = np.asarray(time_s, dtype=float)
+        ns = np.maximum(np.rint(t_s * 1e9), 0.0).astype(np.int64)  # as _stamp (round half to even)
+        head = '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":' + json.dumps(child)
+        fmt = head + ',"translation":{"x":%r,"y":%r,"z":%r},"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}'
+        q_ = self._queue
+        if self._closed:
+            self._dropped_after_close += n
+            return
+        for t, sec, nsec, v, good, sq in zip(t_s.tolist(), (ns // 1_000_000_000).tolist(),
+                                             (ns % 1_000_000_000).tolist(), vals.tolist(), ok,
+                                             np.asarray(seq).tolist(), strict=True):
+            if good:
+                data = (fmt % (sec, nsec, *v)).encode()
+            else:  # NaN/inf: the JSON encoder's null
+                data = encode_json({"timestamp": _stamp(t), "parent_frame_id": "world", "child_frame_id": child,
+                                    "translation": dict(zip("xyz", v[:3], strict=True)),
+                                    "rotation": dict(zip("xyzw", v[3:], strict=True))})
+            q_.append((ch, int(t * 1e9 + 0.5) if t > 0 else 0, data, sq))
+        if len(q_) >= self._batch:
+            self._drain_locked()
 
     @staticmethod
     def _tf_msg(time_s: float, pos_ned_m: Any, quat_wxyz: Any, child: str) -> dict:
@@ -818,12 +964,21 @@ class McapLogger:
 
     def close(self) -> None:
         """Finish the file: last chunk, DataEnd, summary (schemas, channels, statistics, indexes), footer."""
+        if self._closed:
+            return
+        hooks, self._close_hooks = self._close_hooks, []
+        for fn in hooks:  # a deferred producer's pending messages (quadlink.sim.tick_log)
+            try:
+                fn()
+            except Exception as exc:  # noqa: BLE001 - the file must still be finished: say so in it
+                self.log_text(f"messages of a deferred producer lost at close: {exc!r}", level=4, name="quadlink.log")
         with self._lock:
             if self._closed:
                 return
             self._drain()
             self._finalize_chunk(sync=False)
             self._closed = True
+            self._stop_writer()
             DataEnd(data_section_crc=0).write(self._rb)
             self._emit()
             summary_start = self._pos
@@ -1006,8 +1161,9 @@ class RowWriter:
         if lg._pending_signal:
             lg._finish_from_signal()
 
-    def extend(self, t_s: Any, values: Any) -> None:
-        """``n`` rows: log times ``t_s`` (n,) [s], ``values`` (n, width) float64."""
+    def extend(self, t_s: Any, values: Any, seq: Any = None) -> None:
+        """``n`` rows: log times ``t_s`` (n,) [s], ``values`` (n, width) float64; ``seq`` (n,) their MCAP
+        sequence numbers (from ``McapLogger.take_sequences``; default: the next n of the counter)."""
         v = values if values.__class__ is np.ndarray and values.dtype is _F8 else np.asarray(values, float)
         shape = v.shape
         if len(shape) != 2 or shape[1] != self.width:
@@ -1022,7 +1178,13 @@ class RowWriter:
         if lg._closed:
             lg._dropped_after_close += n
             return
-        first = next(itertools.islice(self._cnt, n - 1, None)) - (n - 1)  # n numbers in one C call
+        if seq is None:
+            first = next(itertools.islice(self._cnt, n - 1, None)) - (n - 1)  # n numbers in one C call
+        else:
+            seq = np.asarray(seq, dtype=np.int64)
+            if seq.shape != (n,):
+                raise ValueError(f"{self.topic}: {n} rows but sequence numbers of shape {seq.shape}")
+            first = -1
         lg._in_write = True
         self._busy = True
         try:
@@ -1031,12 +1193,18 @@ class RowWriter:
             j = i + n
             if j <= self._cap:  # the rows fit in the block: two copies
                 o = b.off
-                b.vb[8 * o:8 * (o + v.size)] = v.tobytes()  # (bytes + memoryview: ~2x cheaper than numpy's)
+                if n < 16:
+                    b.vb[8 * o:8 * (o + v.size)] = v.tobytes()  # (bytes + memoryview: ~2x cheaper than numpy's)
+                else:  # a batch: one copy, not two
+                    b.vals[i:j] = v
                 try:  # memoryview copy of contiguous float64 times: cheaper than numpy's setitem
                     b.tm[i:j] = t
                 except (TypeError, ValueError):
                     b.t[i:j] = t
-                b.runs.append((i, n, first))
+                if seq is None:
+                    b.runs.append((i, n, first))
+                else:
+                    b.sq[i:j] = seq
                 b.off = j * self.width
                 b.n = j
                 n = 0
@@ -1044,13 +1212,13 @@ class RowWriter:
             self._busy = False
             lg._in_write = False
         if n:
-            self._extend_split(t, v, first)
+            self._extend_split(t, v, first, seq)
         elif j == self._cap:
             self._full()
         if lg._pending_signal:
             lg._finish_from_signal()
 
-    def _extend_split(self, t: np.ndarray, v: np.ndarray, first: int) -> None:
+    def _extend_split(self, t: np.ndarray, v: np.ndarray, first: int, seq: np.ndarray | None) -> None:
         """``extend`` of rows that fill the block: piecewise, encoding each full block."""
         lg = self._lg
         n = len(v)
@@ -1065,7 +1233,10 @@ class RowWriter:
                 j = i + k
                 b.vals[i:j] = v[done:done + k]
                 b.t[i:j] = t[done:done + k]
-                b.runs.append((i, k, first + done))
+                if seq is None:
+                    b.runs.append((i, k, first + done))
+                else:
+                    b.sq[i:j] = seq[done:done + k]
                 b.off = j * self.width
                 b.n = j
                 done += k
@@ -1098,8 +1269,6 @@ class RowWriter:
             self._spare = b
 
     def _encode_block(self, b: _RowBlock) -> None:
-        lg = self._lg
-        ch = self._ch
         n = b.n
         sq = b.sq[:n]
         if b.runs:  # sequences of extended rows: (first row, rows, first sequence) runs
@@ -1107,13 +1276,19 @@ class RowWriter:
             lens = runs[:, 1]
             within = np.arange(int(lens.sum())) - np.repeat(np.cumsum(lens) - lens, lens)
             sq[np.repeat(runs[:, 0], lens) + within] = np.repeat(runs[:, 2], lens) + within
+        self._encode_rows(b.t[:n], b.vals[:n], sq)
+
+    def _encode_rows(self, t: np.ndarray, vals: np.ndarray, sq: np.ndarray) -> None:
+        """Rows -> Message records appended to the open chunk (caller holds the logger's lock)."""
+        lg = self._lg
+        ch = self._ch
+        n = len(t)
         rec = np.repeat(self._tmpl, n)  # opcode, length, channel id, CDR header set; padding zero
-        t = b.t[:n]
         t_ns = np.where(t > 0, np.minimum(np.floor(t * 1e9 + 0.5), 1.8e19), 0.0).astype(np.uint64)  # as log_sample
         rec["sequence"] = sq & 0xFFFFFFFF
         rec["log_time"] = t_ns
         rec["publish_time"] = t_ns
-        self.schema.fill(rec, b.vals[:n], header=False)
+        self.schema.fill(rec, vals, header=False)
         u8 = rec.view(np.uint8)
         rs = rec.itemsize
         was, lg._in_rows = lg._in_rows, True

@@ -27,15 +27,15 @@ from quadlink.estimation import make_estimator
 from quadlink.estimation._ekf_kernels import XP, XV
 from quadlink.estimation.estimate_row import ROW_EULER, ROW_HEALTHY, ROW_NIS, ROW_SENSORS, ROW_SIZE, ROW_X
 from quadlink.guidance.position_loop import PositionLoop
-from quadlink.log.sample_rows import sample_row_schema, truth_row_index
 from quadlink.samples import ImuSample, Setpoint, StateEstimate
 from quadlink.sim.scenarios import Scenario
+from quadlink.sim.tick_log import TickLog, flush_ticks_for
 from sitl.airframe import Airframe
 from sitl.environment import Gust, Wind
 from sitl.mocap import Mocap
 from sitl.plant import Plant
 from sitl.samples import EscCommand
-from sitl.segment import IMU_ROW_WIDTH, ImuSegments, imu_of, imu_row, imu_samples
+from sitl.segment import IMU_ROW_WIDTH, ImuSegments, imu_of, imu_samples
 from sitl.sensors import SENSOR_NAMES, SensorSuite
 
 RAD2DEG = 180.0 / math.pi
@@ -134,10 +134,14 @@ class ClosedLoop:
         zero_thrust = np.zeros(self.airframe.n_rotors)
         by_row = hasattr(est, "estimate_row")
         estimate_row = est.estimate_row if by_row else None
-        rl = _RowLog(logger, self.airframe.n_rotors, by_row) if logger is not None and hasattr(logger, "row_writer") \
-            else None
+        tl = None  # a logger with row channels: deferred batches (quadlink.sim.tick_log); else one call a message
+        if logger is not None and hasattr(logger, "row_writer"):
+            tl = TickLog(logger, rec, self.airframe.n_rotors, estimate_rows=by_row, truth_every=truth_every,
+                         truth_width=len(plant.truth_row()), idle_cmd_us=self.idle_cmd_us, cmd_slice=cmd_slice,
+                         motor_slice=motor_slice,
+                         flush_ticks=flush_ticks_for(self.control_hz, realtime))
         # StateEstimate objects only for what takes them: the position loop, a logger without row channels
-        want_obj = pos_loop is not None or (logger is not None and rl is None)
+        want_obj = pos_loop is not None or (logger is not None and tl is None)
         # IMU-only events between ticks run as compiled segments (sitl.segment, bit-identical to the
         # per-event path below, which handles every other event); paced runs stay per event
         segs = (ImuSegments(plant, sensors) if imu_of(sensors) is not None and not realtime and self.use_segments
@@ -149,12 +153,13 @@ class ClosedLoop:
             if segs is not None:
                 if mocap is not None:
                     t_stop = mocap.next_time_s
-                n_seg, at_tick = segs.advance(t_stop, next_ctrl, seg_rows)
+                rows = seg_rows if tl is None else tl.segment_rows()
+                n_seg, at_tick = segs.advance(t_stop, next_ctrl, rows)
                 if n_seg:
-                    blk = seg_rows[:n_seg]
+                    blk = rows[:n_seg]
                     predict_batch(blk[:, :7])  # [t, gyro, accel] columns of the IMU rows
-                    if rl is not None:
-                        rl.imu.extend(blk[:, 0], blk)  # the rows are the ImuSample fields in order
+                    if tl is not None:
+                        tl.imu_added(n_seg)  # the rows are the ImuSample fields in order, logged as they are
                     elif logger is not None:
                         for s in imu_samples(blk):
                             logger.log_sample("/sensors/imu", s, s.time_s)
@@ -177,15 +182,20 @@ class ClosedLoop:
                             predict(s)
                         else:
                             process(s)
-                        if rl is not None and type(s) is ImuSample:
-                            rl.imu_sample(s)
+                        if tl is not None:
+                            if type(s) is ImuSample:
+                                tl.imu_sample(s)
+                            else:
+                                tl.sample(_sensor_topic(s), s, s.time_s)
                         elif logger is not None:
                             logger.log_sample(_sensor_topic(s), s, s.time_s)
                 if mocap is not None and mocap.next_time_s <= now + 1e-9:
                     for s in mocap.poll(plant.truth()):
                         process(s)
-                        if logger is not None:
-                            logger.log_sample("/sensors/mocap", s, now)  # delivery time (latency)
+                        if tl is not None:
+                            tl.sample("/sensors/mocap", s, now)  # delivery time (latency)
+                        elif logger is not None:
+                            logger.log_sample("/sensors/mocap", s, now)
             if next_ctrl <= now + 1e-9:
                 t = now
                 sp = sc.setpoint(t)
@@ -222,18 +232,8 @@ class ClosedLoop:
                 rec.add(tick, t, plant.state_row(), sp, thrust_n, saturated, cmd_us, armed)
                 if pos_loop is not None:
                     rec.add_position(tick, sp_ref, latest)
-                if rl is not None:
-                    if tick % truth_every == 0:
-                        rl.truth(plant, t)
-                    if by_row:
-                        rl.est.append(t, erow)
-                    else:
-                        logger.log_sample("/estimate/state", latest, t)
-                    rl.setpoint(sp, t)
-                    if armed:
-                        rl.control(row, latest.time_s if latest is not None else erow.item(0), t, chain)  # ROW_TIME
-                    else:
-                        rl.command(t, self.idle_cmd_us, t)
+                if tl is not None:
+                    tl.tick(tick, plant, row if armed else None, None if by_row else latest)
                 elif logger is not None:
                     if tick % truth_every == 0:
                         logger.log_sample("/truth/state", plant.truth(), t)
@@ -251,6 +251,8 @@ class ClosedLoop:
                 if plant.crashed:
                     rec.truncate(tick)
                     break
+        if tl is not None:
+            tl.close()  # the last window (inside the timed run: logging is part of its cost)
         wall = time.perf_counter() - wall0
         if logger is not None:
             for ev in plant.events:
@@ -288,63 +290,6 @@ def _warm_up(loop: ClosedLoop) -> None:
     warm.run(loop.scenario.arm_time_s + 0.3)
 
 
-class _RowLog:
-    """The loop's high-rate topics as CDR row channels (``quadlink.log.sample_rows``): the values copied from
-    the arrays the loop already has (IMU segment rows, the control-chain row, the plant's truth row)."""
-
-    def __init__(self, logger: Any, n_rotors: int, estimate_rows: bool) -> None:
-        n = n_rotors
-        rw = logger.row_writer
-        self.logger = logger
-        self.est = rw("/estimate/state", sample_row_schema("/estimate/state", n)) if estimate_rows else None
-        self.imu = rw("/sensors/imu", sample_row_schema("/sensors/imu", n))
-        self._sp = rw("/control/setpoint", sample_row_schema("/control/setpoint", n))
-        self._w = rw("/control/wrench", sample_row_schema("/control/wrench", n))
-        self._thr = rw("/motors/thrust", sample_row_schema("/motors/thrust", n))
-        self._cmd = rw("/motors/command", sample_row_schema("/motors/command", n))
-        self._truth = rw("/truth/state", sample_row_schema("/truth/state", n))
-        self._tidx = truth_row_index(n)
-        self._n = n
-        self._spv, self._wv = np.empty(11), np.empty(5)
-        self._thrv, self._cmdv = np.empty(n + 2), np.empty(n + 1)
-
-    def imu_sample(self, s: ImuSample) -> None:
-        self.imu.append(s.time_s, imu_row(s))
-
-    def truth(self, plant: Plant, t: float) -> None:
-        v = plant.truth_row()[self._tidx]
-        v[0] = plant.time_s
-        self._truth.append(t, v)
-        self.logger.log_truth_tf(t, v[1:4], v[13:17])  # p_ned, q_wxyz
-
-    def setpoint(self, sp: Setpoint, t: float) -> None:
-        v = self._spv
-        v[0:5] = (sp.time_s, sp.pd_m, sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
-        v[5:8] = sp.pos_ned_m
-        v[8:11] = sp.vel_ned_m_s
-        self._sp.append(t, v)
-
-    def control(self, row: np.ndarray, t_est: float, t: float, chain: ControlChain) -> None:
-        """Wrench, motor thrusts and ESC command of a control-chain row (stamped ``t_est``, as its samples)."""
-        n = self._n
-        w = self._wv
-        w[0] = t_est
-        w[1:5] = row[0:4]  # ROW_THRUST, ROW_TORQUE
-        self._w.append(t, w)
-        m = self._thrv
-        m[0] = t_est
-        m[1:n + 1] = row[chain.motor_slice]
-        m[n + 1] = row[ROW_SATURATED]
-        self._thr.append(t, m)
-        self.command(t_est, row[chain.cmd_slice], t)
-
-    def command(self, t_cmd: float, cmd_us: np.ndarray, t: float) -> None:
-        c = self._cmdv
-        c[0] = t_cmd
-        c[1:] = cmd_us
-        self._cmd.append(t, c)
-
-
 def _sensor_topic(sample: Any) -> str:
     return _TOPICS.get(type(sample).__name__, "/sensors/other")
 
@@ -360,16 +305,17 @@ _TOPICS = {
 
 
 class _Recorder:
-    """Preallocated time series at the control rate."""
+    """Preallocated time series at the control rate (per tick: a few item writes and list appends)."""
 
     def __init__(self, n: int, n_rotors: int) -> None:
         self.n = n
+        self.n_rotors = n_rotors
         self.time_s = np.zeros(n)
         self.truth = np.zeros((n, 12))
         self.est_rows = np.full((n, ROW_SIZE), np.nan)  # ``Ekf.estimate_row`` rows (other estimators: a few columns)
-        self.sp = np.zeros((n, 4))  # pd, roll, pitch, yaw
-        self.thrust_n = np.zeros((n, n_rotors))
-        self.cmd_us = np.zeros((n, n_rotors))
+        self.sps: list[Setpoint] = []  # the setpoint each tick's controller got
+        self.thrusts: list[np.ndarray] = []  # per tick: the control-chain row's thrusts, or the zero vector
+        self.cmds: list[np.ndarray] = []  # per tick: the chain row's commands, or the idle command (not mutated)
         self.saturated = np.zeros(n, dtype=bool)
         self.armed = np.zeros(n, dtype=bool)
         self.sp_pos: np.ndarray | None = None  # position scenarios: reference (N, E), estimate (N, E)
@@ -378,6 +324,7 @@ class _Recorder:
     def add_estimate(self, i: int, est: StateEstimate) -> None:
         """The recorded columns of an estimate given as an object (estimators without ``estimate_row``)."""
         r = self.est_rows[i]
+        r[0] = est.time_s  # ROW_TIME
         r[ROW_EULER:ROW_EULER + 3] = est.euler_rad
         r[_PD] = est.pd_m
         r[_VD] = est.vd_m_s
@@ -392,29 +339,34 @@ class _Recorder:
         self.est_pos[i] = est.pos_ned_m[:2]
 
     def add(self, i, t, state, sp: Setpoint, thrust_n, saturated: bool, cmd_us, armed):
-        """Row ``i``: ``state`` the 12-state truth (copied), the rest as the loop has them."""
+        """Row ``i``: ``state`` the 12-state truth (copied); ``thrust_n``/``cmd_us`` kept by reference (chain rows
+        are never reused, the idle and zero vectors never mutated)."""
         self.time_s[i] = t
         self.truth[i] = state
-        self.sp[i] = (sp.pd_m, sp.roll_rad, sp.pitch_rad, sp.yaw_rad)
-        self.thrust_n[i] = thrust_n
-        self.cmd_us[i] = cmd_us
-        self.saturated[i] = saturated
-        self.armed[i] = armed
+        self.sps.append(sp)
+        self.thrusts.append(thrust_n)
+        self.cmds.append(cmd_us)
+        if saturated:
+            self.saturated[i] = True
+        if armed:
+            self.armed[i] = True
 
     def truncate(self, n: int) -> None:
         self.n = n
 
     def series(self) -> dict[str, np.ndarray]:
         n = self.n
+        k = self.n_rotors
+        sps = self.sps[:n]
         return {
             "time_s": self.time_s[:n],
             "truth_state": self.truth[:n],
             "est_euler_rad": self.est_rows[:n, ROW_EULER:ROW_EULER + 3],
             "est_pd_m": self.est_rows[:n, _PD],
             "est_vd_m_s": self.est_rows[:n, _VD],
-            "setpoint": self.sp[:n],
-            "thrust_n": self.thrust_n[:n],
-            "cmd_us": self.cmd_us[:n],
+            "setpoint": np.array([(s.pd_m, s.roll_rad, s.pitch_rad, s.yaw_rad) for s in sps], float).reshape(-1, 4),
+            "thrust_n": np.array(self.thrusts[:n], dtype=float).reshape(-1, k),
+            "cmd_us": np.array(self.cmds[:n], dtype=float).reshape(-1, k),
             "saturated": self.saturated[:n],
             "armed": self.armed[:n],
             "nis_range": self.est_rows[:n, _NIS_RANGE],

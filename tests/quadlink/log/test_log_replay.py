@@ -208,3 +208,45 @@ def test_golden_logs_replay_check(golden):
     rc, out, err = _run_cli("replay", ["replay", str(golden), "--check"])
     assert rc == 0, out + err
     assert "replay check: ok" in out
+
+
+def test_bulk_replay_equals_per_message_replay(tmp_path):
+    """replay_rows (arrays, predict_batch / estimate_row / ControlChain) and the per-message StagePipeline give
+    the same report on a sim row log: same inputs, same comparisons, error 0, and the same first divergence
+    when a gain changes."""
+    import argparse
+
+    from quadlink.log.session import open_sim_logger
+    from quadlink.sim.runner import ClosedLoop
+    from quadlink.sim.scenarios import make_scenario
+    from sitl.airframe import load_airframe
+
+    af = load_airframe("quad_x_450")
+    args = argparse.Namespace(estimator="ekf", controller="pid", seed=4, control_hz=250.0, physics_hz=1000.0,
+                              scenario="sensor-faults")
+    p = tmp_path / "faults.mcap"
+    lg = open_sim_logger(p, airframe=af, args=args, signals=False)
+    ClosedLoop(af, make_scenario("sensor-faults"), seed=4, controller="pid", logger=lg).run(3.0)
+    lg.close()
+    bulk, msgs = replay_log(p, tolerance=0.0, bulk=True), replay_log(p, tolerance=0.0, bulk=False)
+    assert bulk.input_source.endswith("(rows)") and msgs.input_source == "/sensors/*"
+    assert bulk.ok and msgs.ok, bulk.summary_lines() + msgs.summary_lines()
+    assert bulk.inputs == msgs.inputs
+    assert set(bulk.inputs) >= {"/sensors/imu", "/sensors/baro", "/sensors/mag", "/sensors/range", "/sensors/gps"}
+    for tp, c in msgs.topics.items():
+        b = bulk.topics[tp]
+        assert (b.recorded, b.replayed, b.compared, b.max_error) == (c.recorded, c.replayed, c.compared, 0.0), tp
+    over = {"controller_config": {"pid": {"damping_ratio": 0.6}}}
+    bad_bulk, bad_msgs = replay_log(p, overrides=over, bulk=True), replay_log(p, overrides=over, bulk=False)
+    assert not bad_bulk.ok and not bad_msgs.ok
+    for tp in ("/control/wrench", "/motors/command"):
+        assert bad_bulk.topics[tp].first_divergence_s == pytest.approx(bad_msgs.topics[tp].first_divergence_s, abs=1e-9)
+        assert bad_bulk.topics[tp].max_error > 1e-6
+
+
+def test_bulk_replay_needs_a_row_log(synthetic_log):
+    from quadlink.log.reader import LogError
+
+    with pytest.raises(LogError, match="not a row log"):
+        replay_log(synthetic_log, bulk=True)
+    assert replay_log(synthetic_log).ok  # the default falls back to the per-message path

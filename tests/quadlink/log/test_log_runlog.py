@@ -32,11 +32,14 @@ def test_vehicle_run_logs_raw_and_decoded_frames(tmp_path):
         gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
         hb = bytes(mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4).pack(mav))
-        end = time.monotonic() + 3.0
-        while time.monotonic() < end:
+        end = time.monotonic() + 30.0  # until the vehicle's 4 s are over (its start-up takes 1-4 s)
+        n = 0
+        while time.monotonic() < end and proc.poll() is None:
             gcs.sendto(hb, ("127.0.0.1", port))
+            n += 1
+            if n % 10 == 0:
+                gcs.sendto(b"\xfd\x09garbage-that-is-no-frame", ("127.0.0.1", port))
             time.sleep(0.2)
-        gcs.sendto(b"\xfd\x09garbage-that-is-no-frame", ("127.0.0.1", port))
         out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
