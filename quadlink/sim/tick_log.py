@@ -6,9 +6,9 @@ and range samples, and at every control tick the estimate, setpoint, wrench, mot
 IMU segment rows, the recorder's estimate rows and setpoints, the control-chain rows — so logging them one
 call at a time (~1.5-3 µs each) repeats work. Here the loop only notes what happened: the IMU segments are
 written straight into this log's buffer, other sensors' samples are kept, and a tick appends its
-control-chain row and (at truth rate) a copy of the plant's truth row. Every ``flush_ticks`` ticks (and
-whenever the IMU buffer fills, and on the logger's ``close()``, which a SIGINT/SIGTERM also runs) the window
-is written as one ``RowWriter.extend`` per topic.
+control-chain row and (at truth rate) a copy of the plant's truth row. Every ``flush_ticks`` ticks
+(``flush_ticks_for``: 4 simulated seconds), whenever the IMU buffer fills, and on the logger's ``close()``
+(which a SIGINT/SIGTERM also runs) the window is written as one ``RowWriter.extend`` per topic.
 
 Call order is kept exactly: every noted message gets a key from one counter in the order the per-call loop
 logged it (sensors as they are taken; a tick reserves 7 keys: truth, /tf, estimate, setpoint, wrench,
@@ -44,7 +44,7 @@ class TickLog:
 
     def __init__(self, logger: Any, rec: Any, n_rotors: int, *, estimate_rows: bool, truth_every: int,
                  truth_width: int, idle_cmd_us: np.ndarray, cmd_slice: slice, motor_slice: slice, flush_ticks: int,
-                 imu_capacity: int = 2048) -> None:
+                 imu_capacity: int | None = None) -> None:
         n = n_rotors
         rw = logger.row_writer
         self.logger = logger
@@ -63,7 +63,8 @@ class TickLog:
         self._idle = np.asarray(idle_cmd_us, dtype=float)
         self._cmd_slice = cmd_slice
         self._motor_slice = motor_slice
-        self.imu_buf = np.empty((max(int(imu_capacity), 2 * SEGMENT_ROWS), IMU_ROW_WIDTH))
+        cap = 4 * self.flush_ticks + 2 * SEGMENT_ROWS if imu_capacity is None else int(imu_capacity)  # 4 a tick
+        self.imu_buf = np.empty((max(cap, 2 * SEGMENT_ROWS), IMU_ROW_WIDTH))
         self.k = 0  # IMU rows in the buffer
         self._imu_marks: list[tuple[int, int]] = []  # (first row, key of that row) per run of IMU rows
         self.key = 0  # the call-order counter
@@ -243,6 +244,7 @@ class TickLog:
 
 
 def flush_ticks_for(control_hz: float, realtime: bool) -> int:
-    """Ticks per flush: 1 s of simulated time (0.25 s when paced to the wall clock, so a SIGKILL loses
-    about a second: this window plus the logger's ``flush_interval_s``)."""
-    return max(1, int(math.ceil(control_hz * (0.25 if realtime else 1.0))))
+    """Ticks per flush: 4 s of simulated time (~0.1 s of wall time at the loop's speed; a flush has a fixed
+    cost of ~0.3 ms), 0.25 s when paced to the wall clock — so a SIGKILL loses about a second: this window
+    plus the logger's ``flush_interval_s``."""
+    return max(1, int(math.ceil(control_hz * (0.25 if realtime else 4.0))))
