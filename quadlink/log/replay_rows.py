@@ -131,41 +131,51 @@ def replay_rows(path: str | Path, *, check: bool, tolerance: float, overrides: d
     sp_t = sp.log_time_s.tolist()
     n_est, n_sp = len(tabs["/estimate/state"].sequence), len(sp_t)
     est_out = np.empty((n_est, ROW_SIZE))
-    est_views = list(est_out)
     scratch = np.empty(ROW_SIZE)
+    eul = slice(ROW_EULER, ROW_EULER + 6)
+
+    def run(evs: list, est: Any, chain: Any, est_views: list, ctrl: list, ctrl_t: list, armed_at: np.ndarray) -> None:
+        """Feed the events ``evs`` through ``est`` and ``chain`` (``StagePipeline.feed``'s schedule)."""
+        armed = False
+        arm_t = pipe.arm_time_s
+        current: np.ndarray | None = None  # the estimate row since the last input (estimate() is a pure read)
+        predict_batch, process, estimate_row, step = est.predict_batch, est.process, est.estimate_row, chain.step_values
+        for k, i0, i1 in evs:
+            if k == _K_IMU:
+                predict_batch(imu_rows[i0:i1])
+                current = None
+            elif k == _K_EST:
+                current = estimate_row(est_views[i0])
+            elif k == _K_SP:
+                row = current if current is not None else estimate_row(scratch)
+                current = row
+                healthy = row.item(ROW_HEALTHY) != 0.0
+                if not armed and sp_t[i0] >= arm_t - 1e-12 and healthy:
+                    armed = True
+                    chain.reset()
+                if armed:
+                    tj, pd, roll, pitch, yaw = sp_vals[i0]
+                    phi, theta, psi, p, q, r = row[eul].tolist()
+                    ctrl.append(step(phi, theta, psi, p, q, r, row.item(i_pd), row.item(i_vd), healthy,
+                                     new_sp(tj, pd, roll, pitch, yaw, sp_pos[i0], sp_vel[i0])))
+                    ctrl_t.append(row.item(0))  # ROW_TIME: the three stages stamp their samples with it
+                    armed_at[i0] = True
+            else:
+                process(objs[k][i0])
+                current = None
+
+    # warm-up on a throwaway copy of the stages (the numba kernels of every path load on their first call, ~0.3 s
+    # once per process), so the timed loop measures the replay: the events up to 1 s after arming
+    t_warm = (pipe.arm_time_s if math.isfinite(pipe.arm_time_s) else 0.0) + 1.0
+    n_warm = next((m for m, (k, i0, _i1) in enumerate(events) if k == _K_SP and sp_t[i0] > t_warm), len(events))
+    w = pipeline_of(meta, contents, first_wrench)
+    run(events[:n_warm], w.estimator, ControlChain(w.controller, w.mixer, w.inverse), list(np.empty((n_est, ROW_SIZE))),
+        [], [], np.zeros(n_sp, dtype=bool))
     ctrl: list[np.ndarray] = []  # control-chain rows of the armed setpoints
     ctrl_t: list[float] = []  # their estimates' time stamps
     armed_at = np.zeros(n_sp, dtype=bool)
-    arm_t = pipe.arm_time_s
-    armed = False
-    current: np.ndarray | None = None  # the estimate row since the last input (estimate() is a pure read)
-    predict_batch, process, estimate_row, step = est.predict_batch, est.process, est.estimate_row, chain.step_values
-    eul = slice(ROW_EULER, ROW_EULER + 6)
-
     wall0 = time.perf_counter()
-    for k, i0, i1 in events:
-        if k == _K_IMU:
-            predict_batch(imu_rows[i0:i1])
-            current = None
-        elif k == _K_EST:
-            current = estimate_row(est_views[i0])
-        elif k == _K_SP:
-            row = current if current is not None else estimate_row(scratch)
-            current = row
-            healthy = row.item(ROW_HEALTHY) != 0.0
-            if not armed and sp_t[i0] >= arm_t - 1e-12 and healthy:
-                armed = True
-                chain.reset()
-            if armed:
-                tj, pd, roll, pitch, yaw = sp_vals[i0]
-                phi, theta, psi, p, q, r = row[eul].tolist()
-                ctrl.append(step(phi, theta, psi, p, q, r, row.item(i_pd), row.item(i_vd), healthy,
-                                 new_sp(tj, pd, roll, pitch, yaw, sp_pos[i0], sp_vel[i0])))
-                ctrl_t.append(row.item(0))  # ROW_TIME: the three stages stamp their samples with it
-                armed_at[i0] = True
-        else:
-            process(objs[k][i0])
-            current = None
+    run(events, est, chain, list(est_out), ctrl, ctrl_t, armed_at)
     wall = time.perf_counter() - wall0
     # the outputs as rows of their topics (idle commands before arming, stamped with the setpoint's time)
     out = np.array(ctrl) if ctrl else np.zeros((0, chain.row_size))
