@@ -104,6 +104,7 @@ class Plant:
         self._rng = np.zeros(1, dtype=np.uint64)
         self._row2 = np.zeros((1, K.R_F + self.n_rotors))  # truth row written by the per-event kernel
         self._row = self._row2[0]
+        self._state_view = self._row[K.R_X:K.R_Q]  # the 12-state part of the row (``state_row``)
         self._row_ok = False  # _row holds the truth at the current time
         self._row_gnd = False
         self._cmd_shape = (self.n_rotors,)
@@ -305,9 +306,10 @@ class Plant:
         return self._row
 
     def state_row(self) -> np.ndarray:
-        """The 12-state truth now (``truth().state``): a view of ``truth_row()``."""
-        self._ensure_row()
-        return self._row[K.R_X:K.R_Q]
+        """The 12-state truth now (``truth().state``): a view of ``truth_row()`` (the same view object each time)."""
+        if not self._row_ok:
+            self._ensure_row()
+        return self._state_view
 
     # ------------------------------------------------------------------ batch path
     def simulate(self, duration_s: float, cmd_us: np.ndarray, record_hz: float = 1000.0) -> TruthBatch:

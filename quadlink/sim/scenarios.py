@@ -14,7 +14,7 @@ eqs. 60-68) turns it into roll/pitch commands from the estimated position.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -28,6 +28,19 @@ _NAN3 = np.full(3, np.nan)
 _ZERO3 = np.zeros(3)
 _NAN3.flags.writeable = False
 _ZERO3.flags.writeable = False
+
+
+def _slot_setters(cls: type) -> tuple | None:
+    """The slot setters of a frozen slots dataclass in field order (None if it is not one, or has a
+    ``__post_init__``): ``object.__new__`` plus these build what its ``__init__`` builds (which sets each field
+    with ``object.__setattr__``) at a third of the cost, once per control tick."""
+    names = tuple(f.name for f in fields(cls))
+    if getattr(cls, "__slots__", None) != names or hasattr(cls, "__post_init__"):
+        return None
+    return tuple(getattr(cls, n).__set__ for n in names)
+
+
+_SP_SET = _slot_setters(Setpoint)
 
 
 @dataclass(frozen=True)
@@ -82,6 +95,13 @@ class Scenario:
             raise ValueError(f"scenario {self.name!r} has a position target but position_source 'none'")
         if self.waypoints and min(self.waypoint_speed_m_s, self.waypoint_accel_m_s2) <= 0:
             raise ValueError("waypoint_speed_m_s and waypoint_accel_m_s2 must be > 0")
+        # cached for ``setpoint`` (not fields: equality, hash and repr are unchanged): the steps with their angles
+        # already in radians (the same products the loop would form each call), and whether there is a target
+        steps_rad = tuple((s.time_s, s.height_m, None if s.roll_deg is None else s.roll_deg * DEG,
+                           None if s.pitch_deg is None else s.pitch_deg * DEG,
+                           None if s.yaw_deg is None else s.yaw_deg * DEG) for s in self.steps)
+        object.__setattr__(self, "_steps_rad", steps_rad)
+        object.__setattr__(self, "_has_target", self.has_position_target)
 
     @property
     def has_position_target(self) -> bool:
@@ -103,16 +123,29 @@ class Scenario:
         else:
             h = self.takeoff_height_m
         roll = pitch = yaw = 0.0
-        for s in self.steps:
-            if t_s >= s.time_s:
-                h = s.height_m if s.height_m is not None else h
-                roll = s.roll_deg * DEG if s.roll_deg is not None else roll
-                pitch = s.pitch_deg * DEG if s.pitch_deg is not None else pitch
-                yaw = s.yaw_deg * DEG if s.yaw_deg is not None else yaw
-        if not (self.hold_position_ned_m is not None or self.waypoints):
-            return Setpoint(t_s, -h, roll, pitch, yaw, _NAN3, _ZERO3)
-        (pn, pe), (vn, ve) = self.horizontal_reference(t_s)
-        return Setpoint(t_s, -h, roll, pitch, yaw, np.array([pn, pe, -h]), np.array([vn, ve, 0.0]))
+        for ts, hs, rs, ps, ys in self._steps_rad:
+            if t_s >= ts:
+                h = hs if hs is not None else h
+                roll = rs if rs is not None else roll
+                pitch = ps if ps is not None else pitch
+                yaw = ys if ys is not None else yaw
+        if not self._has_target:
+            pos, vel = _NAN3, _ZERO3
+        else:
+            (pn, pe), (vn, ve) = self.horizontal_reference(t_s)
+            pos, vel = np.array([pn, pe, -h]), np.array([vn, ve, 0.0])
+        if _SP_SET is None:
+            return Setpoint(t_s, -h, roll, pitch, yaw, pos, vel)
+        s_t, s_pd, s_r, s_p, s_y, s_pos, s_vel = _SP_SET
+        sp = object.__new__(Setpoint)
+        s_t(sp, t_s)
+        s_pd(sp, -h)
+        s_r(sp, roll)
+        s_p(sp, pitch)
+        s_y(sp, yaw)
+        s_pos(sp, pos)
+        s_vel(sp, vel)
+        return sp
 
     def horizontal_reference(self, t_s: float) -> tuple[tuple[float, float], tuple[float, float]]:
         """Reference (north, east) position [m] and velocity [m/s] at ``t_s`` (hold point or path)."""

@@ -115,6 +115,16 @@ class SharedStream(Stream):
         self._cur[self._ci] = i + 1
         return self._rows[i]
 
+    def row(self) -> list[float]:
+        """The next row as a list of floats, like ``one`` but without listing the whole block (for a sensor's
+        plain-Python fallback next to its compiled path: no block of small lists for the garbage collector)."""
+        i = int(self._cur[self._ci])
+        if i >= self._block:
+            self.refill()
+            i = 0
+        self._cur[self._ci] = i + 1
+        return self._buf[i].tolist()
+
     def take(self, n: int, lead: int = 0) -> np.ndarray:
         out = np.empty((lead + n, self._width))
         i = int(self._cur[self._ci])
@@ -128,6 +138,16 @@ class SharedStream(Stream):
             else:
                 self._rng.random(out=out[lead + k :])
         return out
+
+
+def slot_setters(cls: type) -> tuple | None:
+    """The slot setters of a frozen slots dataclass, in field order, or None when it is not one (or has a
+    ``__post_init__``). ``object.__new__(cls)`` and these setters build the same object as its ``__init__`` (which
+    sets each field with ``object.__setattr__``) at a fraction of the cost: the per-event paths build one per sample."""
+    names = tuple(f.name for f in dataclasses.fields(cls))
+    if getattr(cls, "__slots__", None) != names or hasattr(cls, "__post_init__"):
+        return None
+    return tuple(getattr(cls, n).__set__ for n in names)
 
 
 def check_finite(cfg: Any, where: str, names: tuple[str, ...]) -> None:

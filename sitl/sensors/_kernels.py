@@ -125,3 +125,160 @@ def mag_measure(quat: np.ndarray, pk: np.ndarray, cur: np.ndarray, out: np.ndarr
         out[i] = v
     cur[0] = i_n + 1
     return 0
+
+
+# barometer packed buffer: parameters, the drift state, then the noise block (BLOCK_ROWS x 3: pressure, temperature,
+# drift innovation). ISA constants and exponents are read from the buffer, not folded in as compile-time constants,
+# so every pow is the C library's pow of the same operands as the Python form's ``**``.
+BARO_A = 0  # drift: a = exp(-Δt/τ)
+BARO_Q = 1  # drift innovation gain σ_d·√(1 - a²)
+BARO_HOME = 2  # home altitude AMSL [m]
+BARO_POFF = 3
+BARO_PSIG = 4
+BARO_TOFF = 5
+BARO_TSIG = 6
+BARO_T0 = 7  # ISA T0 [K]
+BARO_L = 8  # ISA lapse rate [K/m]
+BARO_P0 = 9  # ISA p0 [Pa]
+BARO_EXP = 10  # g·M/(R·L)
+BARO_INV_EXP = 11  # its inverse, as computed in sitl.sensors.baro
+BARO_TROP = 12  # tropopause [m]: above it (or NaN) the Python path computes the sample
+BARO_DRIFT = 13  # drift state [Pa]
+BARO_NOISE = 14
+BARO_SIZE = BARO_NOISE + 3 * BLOCK_ROWS
+
+
+@njit(cache=True)
+def baro_measure(pd: float, pk: np.ndarray, cur: np.ndarray, out: np.ndarray) -> int:
+    """One barometer sample (model in ``sitl.sensors.baro``) into ``out`` (4,): pressure [hPa], temperature [°C],
+    pressure altitude [m], truth pressure [hPa]; advances the drift. Returns 0, or (nothing changed) -1 when the
+    noise block is used up, -2 when the altitude is not within the troposphere (the Python path's case)."""
+    i_n = cur[0]
+    if i_n >= BLOCK_ROWS:
+        return -1
+    alt = pk[BARO_HOME] - pd
+    if not alt <= pk[BARO_TROP]:
+        return -2
+    zo = BARO_NOISE + 3 * i_n
+    drift = pk[BARO_A] * pk[BARO_DRIFT] + pk[BARO_Q] * pk[zo + 2]
+    t0 = pk[BARO_T0]
+    t = t0 - pk[BARO_L] * alt
+    p = pk[BARO_P0] * math.pow(t / t0, pk[BARO_EXP])
+    pm = p + pk[BARO_POFF] + drift + pk[BARO_PSIG] * pk[zo]
+    tm = t + pk[BARO_TOFF] + pk[BARO_TSIG] * pk[zo + 1] - 273.15
+    if pm > 0:
+        alt_m = t0 / pk[BARO_L] * (1.0 - math.pow(pm / pk[BARO_P0], pk[BARO_INV_EXP]))
+    else:
+        alt_m = math.nan
+    pk[BARO_DRIFT] = drift
+    cur[0] = i_n + 1
+    out[0] = pm / 100.0
+    out[1] = tm
+    out[2] = alt_m
+    out[3] = p / 100.0
+    return 0
+
+
+# rangefinder packed buffer: parameters, then the noise block (BLOCK_ROWS x 1) and the event block (BLOCK_ROWS x 3
+# uniform: dropout, outlier, outlier value); cursor: noise, events
+RNG_MIN = 0
+RNG_MAX = 1
+RNG_COS_TILT = 2  # cos(max_tilt_rad)
+RNG_SIG_ABS2 = 3  # noise_sigma_m**2 (computed in Python)
+RNG_SIG_REL = 4
+RNG_TWO = 5  # 2.0, the exponent of (σ_rel·r)**2, read at run time: pow of the C library as in Python
+RNG_DROP = 6
+RNG_OUTL = 7
+RNG_OFF = 8  # 3: mount offset FRD [m]
+RNG_NOISE = 11
+RNG_EVENTS = RNG_NOISE + BLOCK_ROWS
+RNG_SIZE = RNG_EVENTS + 3 * BLOCK_ROWS
+
+
+@njit(cache=True)
+def range_measure(pd: float, quat: np.ndarray, pk: np.ndarray, cur: np.ndarray, out: np.ndarray) -> int:
+    """One rangefinder sample (model in ``sitl.sensors.rangefinder``) into ``out`` (2,): range [m] (NaN when not
+    valid), truth range [m]. Returns the status code (0 ok, 1 out of range, 2 dropout) + 4 for an outlier, or
+    (nothing changed) -1/-2 when the noise/event block is used up."""
+    i_n, i_e = cur[0], cur[1]
+    if i_n >= BLOCK_ROWS:
+        return -1
+    if i_e >= BLOCK_ROWS:
+        return -2
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    n2 = w * w + x * x + y * y + z * z
+    k = 1.0 / math.sqrt(n2) if n2 > 0 else math.nan  # a zero or NaN quaternion gives NaN, not a crash
+    w, x, y, z = w * k, x * k, y * k, z * k
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    h = -(pd + r20 * pk[RNG_OFF] + r21 * pk[RNG_OFF + 1] + r22 * pk[RNG_OFF + 2])
+    truth_r = h / r22 if (h > 0 and r22 > 0) else math.nan
+    n = pk[RNG_NOISE + i_n]
+    eo = RNG_EVENTS + 3 * i_e
+    cur[0] = i_n + 1
+    cur[1] = i_e + 1
+    lo, hi = pk[RNG_MIN], pk[RNG_MAX]
+    code = 0
+    if not (r22 >= pk[RNG_COS_TILT] and lo <= truth_r <= hi):
+        meas, code = math.nan, 1
+    elif pk[eo] < pk[RNG_DROP]:
+        meas, code = math.nan, 2
+    elif pk[eo + 1] < pk[RNG_OUTL]:
+        meas, code = lo + pk[eo + 2] * (hi - lo), 4
+    else:
+        sigma = math.sqrt(pk[RNG_SIG_ABS2] + math.pow(pk[RNG_SIG_REL] * truth_r, pk[RNG_TWO]))
+        meas = truth_r + sigma * n
+        if lo > meas:  # min(max(v, lo), hi) with Python's semantics
+            meas = lo
+        if hi < meas:
+            meas = hi
+    out[0] = meas
+    out[1] = truth_r
+    return code
+
+
+# GPS packed buffer: parameters, the drift state, then the noise block (BLOCK_ROWS x 9: position white x3,
+# velocity x3, drift innovation x3)
+GPS_A = 0
+GPS_Q = 1  # 3
+GPS_PSIG = 4  # 3
+GPS_VSIG = 7  # 3
+GPS_LAT0 = 10
+GPS_LON0 = 11
+GPS_ALT0 = 12
+GPS_M = 13  # M + h0
+GPS_NCOS = 14  # (N + h0)·cos lat0
+GPS_FIX = 15  # 1.0 when fix_type >= 2
+GPS_DRIFT = 16  # 3: correlated position error state [m]
+GPS_NOISE = 19
+GPS_SIZE = GPS_NOISE + 9 * BLOCK_ROWS
+
+
+@njit(cache=True)
+def gps_measure(state: np.ndarray, vel: np.ndarray, pk: np.ndarray, cur: np.ndarray, out: np.ndarray) -> int:
+    """One GPS sample (model in ``sitl.sensors.gps``) into ``out`` (12,): lat [deg], lon [deg], alt [m], measured
+    NED velocity (3), truth NED position (3), truth NED velocity (3); advances the drift. Returns 0, or -1 (nothing
+    changed) when the noise block is used up."""
+    i_n = cur[0]
+    if i_n >= BLOCK_ROWS:
+        return -1
+    zo = GPS_NOISE + 9 * i_n
+    a = pk[GPS_A]
+    for i in range(3):
+        pk[GPS_DRIFT + i] = a * pk[GPS_DRIFT + i] + pk[GPS_Q + i] * pk[zo + 6 + i]
+    cur[0] = i_n + 1
+    for i in range(3):
+        out[6 + i] = state[i]
+        out[9 + i] = vel[i]
+    if pk[GPS_FIX] != 0.0:
+        pm0 = state[0] + pk[GPS_DRIFT] + pk[GPS_PSIG] * pk[zo]
+        pm1 = state[1] + pk[GPS_DRIFT + 1] + pk[GPS_PSIG + 1] * pk[zo + 1]
+        pm2 = state[2] + pk[GPS_DRIFT + 2] + pk[GPS_PSIG + 2] * pk[zo + 2]
+        out[0] = pk[GPS_LAT0] + math.degrees(pm0 / pk[GPS_M])
+        out[1] = pk[GPS_LON0] + math.degrees(pm1 / pk[GPS_NCOS])
+        out[2] = pk[GPS_ALT0] - pm2
+        for i in range(3):
+            out[3 + i] = vel[i] + pk[GPS_VSIG + i] * pk[zo + 3 + i]
+    else:
+        for i in range(6):
+            out[i] = math.nan
+    return 0

@@ -22,7 +22,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from sitl.environment import (
     GRAVITY_M_S2,
@@ -35,7 +34,16 @@ from sitl.environment import (
     isa_altitude_m,
 )
 from sitl.samples import PD, BaroSample, TruthBatch, TruthState
-from sitl.sensors._common import Sensor, Stream, check_finite, check_nonnegative, check_positive
+from sitl.sensors import _kernels as K
+from sitl.sensors._common import (
+    BLOCK_ROWS,
+    Sensor,
+    SharedStream,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    slot_setters,
+)
 
 _EXP = GRAVITY_M_S2 / (ISA_R_J_KG_K * ISA_LAPSE_K_M)  # as in sitl.environment.isa
 _INV_EXP = ISA_R_J_KG_K * ISA_LAPSE_K_M / GRAVITY_M_S2  # as in sitl.environment.isa_altitude_m
@@ -57,6 +65,8 @@ def _pressure_altitude_scalar(pressure_pa: float) -> float:
         return math.nan
     return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (pressure_pa / ISA_P0_PA) ** _INV_EXP)
 
+
+_BARO_SET = slot_setters(BaroSample)
 
 
 @dataclass(frozen=True)
@@ -102,10 +112,30 @@ class Baro(Sensor[BaroConfig]):
         c = self.config
         self._a = math.exp(-1.0 / (c.rate_hz * c.drift_tau_s))
         self._q = c.drift_sigma_pa * math.sqrt(1.0 - self._a * self._a)
+        if not hasattr(self, "_pk"):  # packed parameters, drift state and noise block of the compiled per-event path
+            self._pk = np.zeros(K.BARO_SIZE)
+            self._cur = np.zeros(1, dtype=np.int64)
+            self._out = np.empty(4)
+        pk = self._pk
+        pk[K.BARO_A], pk[K.BARO_Q], pk[K.BARO_HOME] = self._a, self._q, c.home_alt_m
+        pk[K.BARO_POFF], pk[K.BARO_PSIG] = c.pressure_offset_pa, c.pressure_noise_pa
+        pk[K.BARO_TOFF], pk[K.BARO_TSIG] = c.temperature_offset_k, c.temperature_noise_k
+        pk[K.BARO_T0], pk[K.BARO_L], pk[K.BARO_P0] = ISA_T0_K, ISA_LAPSE_K_M, ISA_P0_PA
+        pk[K.BARO_EXP], pk[K.BARO_INV_EXP], pk[K.BARO_TROP] = _EXP, _INV_EXP, ISA_TROPOPAUSE_M
 
     def _init_state(self) -> None:
         self._drift = float(self.config.drift_sigma_pa * self._rngs[0].standard_normal())
-        self._noise = Stream(self._rngs[1], 3)  # pressure noise, temperature noise, drift innovation
+        # pressure noise, temperature noise, drift innovation
+        self._noise = SharedStream(self._rngs[1], self._pk[K.BARO_NOISE:].reshape(BLOCK_ROWS, 3), self._cur, 0)
+
+    @property
+    def _drift(self) -> float:
+        """The drift state [Pa], kept in the packed buffer of the compiled path."""
+        return float(self._pk[K.BARO_DRIFT])
+
+    @_drift.setter
+    def _drift(self, value: float) -> None:
+        self._pk[K.BARO_DRIFT] = value
 
     @property
     def drift_pa(self) -> float:
@@ -120,9 +150,33 @@ class Baro(Sensor[BaroConfig]):
         return p, pm, tm
 
     def measure(self, truth: TruthState) -> BaroSample:
-        """One BaroSample (scalar arithmetic, same formulas as the batch path)."""
+        """One BaroSample: one compiled call (``_kernels.baro_measure``, the scalar formulas of ``_measure_py``);
+        altitudes outside the troposphere (or NaN) take ``_measure_py``."""
+        out = self._out
+        pd = truth.state.item(PD)
+        code = K.baro_measure(pd, self._pk, self._cur, out)
+        if code == -1:  # noise block used up: draw the next
+            self._noise.refill()
+            code = K.baro_measure(pd, self._pk, self._cur, out)
+        if code != 0:
+            return self._measure_py(truth)
+        pm_hpa, tm, alt_m, p_hpa = out.tolist()
+        if _BARO_SET is None:
+            return BaroSample(truth.time_s, pm_hpa, tm, alt_m, p_hpa)
+        s_t, s_p, s_temp, s_alt, s_tp = _BARO_SET
+        smp = object.__new__(BaroSample)
+        s_t(smp, truth.time_s)
+        s_p(smp, pm_hpa)
+        s_temp(smp, tm)
+        s_alt(smp, alt_m)
+        s_tp(smp, p_hpa)
+        return smp
+
+    def _measure_py(self, truth: TruthState) -> BaroSample:
+        """One BaroSample in plain Python floats (the reference form of the compiled path; same formulas as the
+        batch path)."""
         c = self.config
-        z = self._noise.one()
+        z = self._noise.row()
         self._drift = self._a * self._drift + self._q * z[2]
         p, t = _isa_scalar(c.home_alt_m - float(truth.state[PD]))
         pm = p + c.pressure_offset_pa + self._drift + c.pressure_noise_pa * z[0]
@@ -139,6 +193,8 @@ class Baro(Sensor[BaroConfig]):
         if n == 0:
             return out
         z = self._noise.take(n)
+        from scipy.signal import lfilter  # the batch path only: scipy.signal takes ~1 s to import
+
         drift = lfilter([self._q], [1.0, -self._a], z[:, 2], zi=[self._a * self._drift])[0]
         self._drift = float(drift[-1])
         alt = self.config.home_alt_m - batch.state[idx, PD]

@@ -26,15 +26,24 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from sitl.config import ConfigError
 from sitl.samples import PN, GpsSample, TruthBatch, TruthState
-from sitl.sensors._common import Sensor, Stream, check_finite, check_nonnegative, check_positive
+from sitl.sensors import _kernels as K
+from sitl.sensors._common import (
+    BLOCK_ROWS,
+    Sensor,
+    SharedStream,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    slot_setters,
+)
 
 WGS84_A_M = 6378137.0
 WGS84_F = 1.0 / 298.257223563
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+_GPS_SET = slot_setters(GpsSample)
 
 
 def _radii(lat_deg: float, alt_m: float) -> tuple[float, float]:
@@ -131,10 +140,31 @@ class Gps(Sensor[GpsConfig]):
         self._n_cos = n * math.cos(math.radians(c.home_lat_deg))
         self._q_l, self._pos_sigma_l = self._q.tolist(), self._pos_sigma.tolist()
         self._vel_sigma_l = self._vel_sigma.tolist()
+        if not hasattr(self, "_pk"):  # packed parameters, drift state and noise block of the compiled per-event path
+            self._pk = np.zeros(K.GPS_SIZE)
+            self._cur = np.zeros(1, dtype=np.int64)
+        pk = self._pk
+        pk[K.GPS_A] = self._a
+        pk[K.GPS_Q:K.GPS_Q + 3] = self._q
+        pk[K.GPS_PSIG:K.GPS_PSIG + 3] = self._pos_sigma
+        pk[K.GPS_VSIG:K.GPS_VSIG + 3] = self._vel_sigma
+        pk[K.GPS_LAT0], pk[K.GPS_LON0], pk[K.GPS_ALT0] = c.home_lat_deg, c.home_lon_deg, c.home_alt_m
+        pk[K.GPS_M], pk[K.GPS_NCOS] = self._m, self._n_cos
+        pk[K.GPS_FIX] = 1.0 if c.fix_type >= 2 else 0.0
 
     def _init_state(self) -> None:
         self._drift_l = (self._drift_sigma * self._rngs[0].standard_normal(3)).tolist()
-        self._noise = Stream(self._rngs[1], 9)  # position white ×3, velocity ×3, drift innovation ×3
+        # position white ×3, velocity ×3, drift innovation ×3
+        self._noise = SharedStream(self._rngs[1], self._pk[K.GPS_NOISE:].reshape(BLOCK_ROWS, 9), self._cur, 0)
+
+    @property
+    def _drift_l(self) -> list[float]:
+        """The correlated position error state [m] as floats, kept in the packed buffer of the compiled path."""
+        return self._pk[K.GPS_DRIFT:K.GPS_DRIFT + 3].tolist()
+
+    @_drift_l.setter
+    def _drift_l(self, value: list[float]) -> None:
+        self._pk[K.GPS_DRIFT:K.GPS_DRIFT + 3] = value
 
     @property
     def drift_ned_m(self) -> np.ndarray:
@@ -142,11 +172,41 @@ class Gps(Sensor[GpsConfig]):
         return np.array(self._drift_l)
 
     def measure(self, truth: TruthState) -> GpsSample:
-        """One GpsSample (scalar arithmetic, same formulas as the batch path)."""
+        """One GpsSample: one compiled call (``_kernels.gps_measure``, the scalar formulas of ``_measure_py``).
+
+        Its three vectors are views of one fresh array (as the magnetometer's)."""
+        out = np.empty(12)
+        if K.gps_measure(truth.state, truth.vel_ned_m_s, self._pk, self._cur, out) < 0:  # noise block used up
+            self._noise.refill()
+            K.gps_measure(truth.state, truth.vel_ned_m_s, self._pk, self._cur, out)
         c = self.config
-        z = self._noise.one()
+        lat, lon, alt = out[0:3].tolist()
+        if _GPS_SET is None:
+            return GpsSample(truth.time_s, lat, lon, alt, out[3:6], c.fix_type, self.eph_m, self.epv_m, c.satellites,
+                             out[6:9], out[9:12])
+        s_t, s_lat, s_lon, s_alt, s_v, s_fix, s_eph, s_epv, s_sat, s_tp, s_tv = _GPS_SET
+        smp = object.__new__(GpsSample)
+        s_t(smp, truth.time_s)
+        s_lat(smp, lat)
+        s_lon(smp, lon)
+        s_alt(smp, alt)
+        s_v(smp, out[3:6])
+        s_fix(smp, c.fix_type)
+        s_eph(smp, self.eph_m)
+        s_epv(smp, self.epv_m)
+        s_sat(smp, c.satellites)
+        s_tp(smp, out[6:9])
+        s_tv(smp, out[9:12])
+        return smp
+
+    def _measure_py(self, truth: TruthState) -> GpsSample:
+        """One GpsSample in plain Python floats (the reference form of the compiled path; same formulas as the
+        batch path)."""
+        c = self.config
+        z = self._noise.row()
         a, q, d = self._a, self._q_l, self._drift_l
-        d = self._drift_l = [a * d[i] + q[i] * z[6 + i] for i in range(3)]
+        d = [a * d[i] + q[i] * z[6 + i] for i in range(3)]
+        self._drift_l = d
         pos = truth.state[PN : PN + 3].tolist()
         vel = truth.vel_ned_m_s.tolist()
         if c.fix_type >= 2:
@@ -173,6 +233,8 @@ class Gps(Sensor[GpsConfig]):
             return out
         z = self._noise.take(n)
         drift = np.empty((n, 3))
+        from scipy.signal import lfilter  # the batch path only: scipy.signal takes ~1 s to import
+
         for i in range(3):
             drift[:, i] = lfilter([self._q[i]], [1.0, -self._a], z[:, 6 + i], zi=[self._a * self._drift_l[i]])[0]
         self._drift_l = drift[-1].tolist()

@@ -28,10 +28,21 @@ import numpy as np
 
 from sitl.config import ConfigError
 from sitl.samples import PD, RangeSample, TruthBatch, TruthState
-from sitl.sensors._common import Sensor, Stream, check_nonnegative, check_positive, check_probability, vec3
+from sitl.sensors import _kernels as K
+from sitl.sensors._common import (
+    BLOCK_ROWS,
+    Sensor,
+    SharedStream,
+    check_nonnegative,
+    check_positive,
+    check_probability,
+    slot_setters,
+    vec3,
+)
 
 RANGE_STATUS = ("ok", "out_of_range", "dropout")  # index = RANGE_DTYPE "status_code"
 STATUS_OK, STATUS_OUT_OF_RANGE, STATUS_DROPOUT = 0, 1, 2
+_RANGE_SET = slot_setters(RangeSample)
 
 
 @dataclass(frozen=True)
@@ -93,10 +104,25 @@ class Rangefinder(Sensor[RangefinderConfig]):
         self._offset = vec3(c, self.where, "mount_offset_frd_m")
         self._offset_l = self._offset.tolist()
         self._cos_max_tilt = math.cos(c.max_tilt_rad)
+        if not hasattr(self, "_pk"):  # packed parameters and draw blocks of the compiled per-event path
+            self._pk = np.zeros(K.RNG_SIZE)
+            self._cur = np.zeros(2, dtype=np.int64)
+            self._out = np.empty(2)
+        pk = self._pk
+        pk[K.RNG_MIN], pk[K.RNG_MAX], pk[K.RNG_COS_TILT] = c.min_range_m, c.max_range_m, self._cos_max_tilt
+        pk[K.RNG_SIG_ABS2], pk[K.RNG_SIG_REL], pk[K.RNG_TWO] = c.noise_sigma_m**2, c.noise_sigma_rel, 2.0
+        pk[K.RNG_DROP], pk[K.RNG_OUTL] = c.dropout_prob, c.outlier_prob
+        pk[K.RNG_OFF:K.RNG_OFF + 3] = self._offset
+        # the compiled path returns the clip bounds as floats: with integer bounds in the config the plain-Python
+        # path keeps returning those objects themselves
+        self._compiled = type(c.min_range_m) is float and type(c.max_range_m) is float
 
     def _init_state(self) -> None:
-        self._noise = Stream(self._rngs[1], 1)
-        self._events = Stream(self._rngs[3], 3, kind="uniform")  # dropout, outlier, outlier value
+        pk = self._pk
+        self._noise = SharedStream(self._rngs[1], pk[K.RNG_NOISE:K.RNG_EVENTS].reshape(BLOCK_ROWS, 1), self._cur, 0)
+        # dropout, outlier, outlier value
+        self._events = SharedStream(self._rngs[3], pk[K.RNG_EVENTS:].reshape(BLOCK_ROWS, 3), self._cur, 1,
+                                    kind="uniform")
 
     # ------------------------------------------------------------------------------- geometry
     def _height_cos(self, pd: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,7 +152,36 @@ class Rangefinder(Sensor[RangefinderConfig]):
 
     # ------------------------------------------------------------------------------- per event
     def measure(self, truth: TruthState) -> RangeSample:
-        """One RangeSample (scalar arithmetic, same formulas as the batch path)."""
+        """One RangeSample: one compiled call (``_kernels.range_measure``, the scalar formulas of ``_measure_py``)."""
+        if not self._compiled:
+            return self._measure_py(truth)
+        out = self._out
+        pd = truth.state.item(PD)
+        code = K.range_measure(pd, truth.quat_wxyz, self._pk, self._cur, out)
+        while code < 0:  # a draw block is used up: draw the next one and call again
+            (self._noise, self._events)[-1 - code].refill()
+            code = K.range_measure(pd, truth.quat_wxyz, self._pk, self._cur, out)
+        c = self.config
+        meas, truth_r = out.tolist()
+        status = code & 3
+        if _RANGE_SET is None:
+            return RangeSample(truth.time_s, meas, status == STATUS_OK, RANGE_STATUS[status], c.min_range_m,
+                               c.max_range_m, truth_r, code > 3)
+        s_t, s_r, s_v, s_s, s_lo, s_hi, s_tr, s_o = _RANGE_SET
+        smp = object.__new__(RangeSample)
+        s_t(smp, truth.time_s)
+        s_r(smp, meas)
+        s_v(smp, status == STATUS_OK)
+        s_s(smp, RANGE_STATUS[status])
+        s_lo(smp, c.min_range_m)
+        s_hi(smp, c.max_range_m)
+        s_tr(smp, truth_r)
+        s_o(smp, code > 3)
+        return smp
+
+    def _measure_py(self, truth: TruthState) -> RangeSample:
+        """One RangeSample in plain Python floats (the reference form of the compiled path; same formulas as the
+        batch path)."""
         c = self.config
         w, x, y, z = truth.quat_wxyz.tolist()
         n2 = w * w + x * x + y * y + z * z
@@ -136,7 +191,7 @@ class Rangefinder(Sensor[RangefinderConfig]):
         o = self._offset_l
         h = -(float(truth.state[PD]) + r20 * o[0] + r21 * o[1] + r22 * o[2])
         truth_r = h / r22 if (h > 0 and r22 > 0) else math.nan
-        n, u = self._noise.one()[0], self._events.one()
+        n, u = self._noise.row()[0], self._events.row()
         in_range = r22 >= self._cos_max_tilt and c.min_range_m <= truth_r <= c.max_range_m
         outlier = False
         if not in_range:

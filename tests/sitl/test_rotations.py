@@ -36,9 +36,12 @@ def test_quat_dcm_quat_consistent(q):
     R = quat_to_dcm(q)
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
     assert abs(np.linalg.det(R) - 1) < 1e-12
-    # Euler from the DCM rebuilds the same rotation (q and -q alike)
+    # Euler from the DCM rebuilds the same rotation (q and -q alike); near gimbal lock theta = -asin(R[2, 0]) carries
+    # the rounding of R[2, 0] (a few eps) amplified by 1/cos(theta) (= 1/hypot(R[2, 1], R[2, 2])), e.g.
+    # q = [1e-9, 1, 0, 1]: cos(theta) = 1.4e-9, error 4.4e-7
     e = dcm_to_euler(R)
-    np.testing.assert_allclose(euler_to_dcm(*e), R, atol=1e-7)
+    cos_theta = max(float(np.hypot(R[2, 1], R[2, 2])), 1e-9)
+    np.testing.assert_allclose(euler_to_dcm(*e), R, atol=1e-7 + 1e-15 / cos_theta)
     q2 = euler_to_quat(*e)
     assert abs(abs(np.dot(q, q2)) - 1) < 1e-7
 
