@@ -63,12 +63,38 @@ BG = 17  # (3) gyro of the current row
 BA = 20  # (3) accel of the current row
 BFLAGS = 23  # the BF_* flags so far (read when the kernel raised; 0 between calls)
 NBATCH = 24
-NFB = FB_BATCH + NBATCH
+# Python-side state of ``Ekf`` mirrored for the compiled output row and corrections (``row_into``, ``*_fuse``):
+# times of the last GPS / external-position fusion, flags, constants of the corrections, the last NIS and
+# innovation per ``ROW_SENSORS`` entry (NaN: none yet)
+FB_PY = FB_BATCH + NBATCH
+(PY_TGPS, PY_TPOS, PY_INIT, PY_HINIT, PY_BINIT, PY_YAWINIT, PY_DRAG, PY_ATTV, PY_GPSTO, PY_POSTO, PY_GATE1,
+ PY_GATE3, PY_GATE6, PY_FLOOR, PY_RSIG, PY_RCOSMAX, PY_BSIG, PY_MSIG, PY_MDECL, PY_RESETN, PY_GPSMIN,
+ PY_GPSV2) = range(22)
+PY_NIS = 22  # (NSENS)
+PY_INNOV = 28  # (NSENS)
+PY_TWO = 34  # 2.0 at run time: x ** 2 of the Python code is libm pow(x, 2.0), not always x·x (LLVM folds a literal)
+PY_M = 35  # rows of the last ``gps_fuse`` (3 or 6)
+NPY = 36
+NFB = FB_PY + NPY
 # ``imu_batch`` return flags
 BF_DROP, BF_ACC, BF_WIND, BF_LPF = 1, 2, 4, 8
+# the estimate row's sensors (NIS, innovation; also the index of their gated-measurement counter and of their
+# consecutive-rejection count) and counters (``Ekf.rejected`` keys in order); ``estimate_row`` re-exports them
+ROW_SENSORS = ("accel", "range", "baro", "mag", "gps", "position")
+ROW_COUNTERS = ("accel", "range", "baro", "mag", "gps", "position", "imu_nan", "gyro_spike", "accel_spike",
+                "imu_time", "imu_gap", "range_invalid", "baro_nan", "mag_nan", "gps_nan", "numerical", "resets",
+                "malformed", "position_nan")
+NSENS = 6
+NPC = 19
+SACC, SRANGE, SBARO, SMAG, SGPS, SPOS = range(NSENS)
+C_IMU_NAN, C_GYRO_SPIKE, C_ACCEL_SPIKE, C_NUMERICAL = 6, 7, 8, 15
+# int64 ``ibuf``: kernel counters (cnt), the Python-side counters in ``ROW_COUNTERS`` order (-1: key absent; the
+# kernel-only entries stay 0 and are added from cnt on output), consecutive rejections per sensor, iwork
 IB_CNT = 0
-IB_IWORK = NCNT
-NIB = NCNT + 2 * NE * NE
+IB_PC = NCNT
+IB_CONSEC = IB_PC + NPC
+IB_IWORK = IB_CONSEC + NSENS
+NIB = IB_IWORK + 2 * NE * NE
 
 
 @njit(cache=True)
@@ -409,6 +435,69 @@ def joseph_update(xs, P, innov, H, Rm, gate, force, floor, dx_out, W1, W2):
 
 
 @njit(cache=True)
+def joseph_update1(xs, P, innov, H, Rm, gate, floor, dx_out, W1, W2, V, nzh):
+    """``joseph_update`` for one measurement row (m = 1, not forced) without allocations: the same operations in
+    the same order (each sum starts at 0.0 and runs over k ascending; the H sums over its nonzeros), so the same
+    results bit for bit. ``V`` (3, NE) float and ``nzh`` (NE,) int64 are scratch."""
+    n = P.shape[0]
+    nh = 0
+    for k in range(n):
+        if H[0, k] != 0.0:
+            nzh[nh] = k
+            nh += 1
+    PHt, Kc, BK = V[0], V[1], V[2]
+    for i in range(n):
+        s = 0.0
+        for e in range(nh):
+            k = nzh[e]
+            s += P[i, k] * H[0, k]
+        PHt[i] = s
+    s = 0.0
+    for k in range(n):
+        s += H[0, k] * PHt[k]
+    si = 1.0 / (Rm[0, 0] + s)
+    y = innov[0]
+    nis = 0.0
+    nis += y * si * y
+    if not math.isfinite(nis) or nis < 0.0:
+        return math.nan
+    if nis > gate:
+        return nis
+    for i in range(n):
+        Kc[i] = 0.0 + PHt[i] * si
+    for i in range(n):
+        if not math.isfinite(0.0 + Kc[i] * y):
+            return math.nan
+    for i in range(n):  # B = P - K (H P)
+        ki = Kc[i]
+        for j in range(n):
+            W1[i, j] = P[i, j] - (0.0 + ki * PHt[j])
+    r = Rm[0, 0]
+    for i in range(n):  # KR - B Hᵀ
+        b = 0.0
+        for e in range(nh):
+            k = nzh[e]
+            b += W1[i, k] * H[0, k]
+        BK[i] = (0.0 + Kc[i] * r) - b
+    ok = True
+    for i in range(n):
+        c = BK[i]
+        for j in range(n):
+            v = W1[i, j] + (0.0 + c * Kc[j])
+            W2[i, j] = v
+            if not math.isfinite(v):
+                ok = False
+    if not ok:
+        return math.nan
+    P[:, :] = W2
+    _symmetrize_floor(P, floor)
+    for i in range(n):
+        dx_out[i] = 0.0 + Kc[i] * y
+    inject(xs, dx_out)
+    return nis
+
+
+@njit(cache=True)
 def inject(xs, dx):
     """Fold an error-state correction into the nominal state (the reset Jacobian ≈ I is neglected)."""
     quat_mul_exp(xs[XQ:XQ + 4], dx[ETH], dx[ETH + 1], dx[ETH + 2])
@@ -619,11 +708,16 @@ def pack_output(xs, P, mem, out):
 @njit(cache=True)
 def imu_step_packed(xs, P, gyro, accel, dt, fbuf, ibuf):
     """``imu_step`` with its parameter, memory and scratch arrays taken from the packed ``fbuf``/``ibuf``
-    (layout ``FB_*``/``IB_*``); the same arithmetic, seven arguments instead of fourteen."""
-    return imu_step(xs, P, gyro, accel, dt, fbuf[FB_PRM:FB_PRM + NPRM], fbuf[FB_APRM:FB_APRM + NAPRM],
-                    fbuf[FB_MEM:FB_MEM + NMEM], ibuf[IB_CNT:IB_CNT + NCNT], fbuf[FB_OUT:FB_OUT + NOUT],
-                    fbuf[FB_WORK:FB_H].reshape((4, NE, NE)), fbuf[FB_H:FB_RM].reshape((6, NE)),
-                    fbuf[FB_RM:FB_RM + 36].reshape((6, 6)), ibuf[IB_IWORK:NIB].reshape((2, NE * NE)))
+    (layout ``FB_*``/``IB_*``); the same arithmetic, seven arguments instead of fourteen. After an accelerometer
+    correction its NIS and innovation norm are also stored for the estimate row (``PY_NIS``/``PY_INNOV``)."""
+    st = imu_step(xs, P, gyro, accel, dt, fbuf[FB_PRM:FB_PRM + NPRM], fbuf[FB_APRM:FB_APRM + NAPRM],
+                  fbuf[FB_MEM:FB_MEM + NMEM], ibuf[IB_CNT:IB_CNT + NCNT], fbuf[FB_OUT:FB_OUT + NOUT],
+                  fbuf[FB_WORK:FB_H].reshape((4, NE, NE)), fbuf[FB_H:FB_RM].reshape((6, NE)),
+                  fbuf[FB_RM:FB_RM + 36].reshape((6, 6)), ibuf[IB_IWORK:NIB].reshape((2, NE * NE)))
+    if st == 2:
+        fbuf[FB_PY + PY_NIS + SACC] = fbuf[FB_OUT]
+        fbuf[FB_PY + PY_INNOV + SACC] = fbuf[FB_OUT + 1]
+    return st
 
 
 # ``estimate_into`` layout: nominal state (NX), Euler (3), rates (3), diag(P) (NE)
@@ -759,3 +853,177 @@ def imu_batch_rows(xs, P, rows, i0, fbuf, ibuf):
     if rows.shape[1] != 7:
         return -1
     return imu_batch(xs, P, rows[:, 0], rows[:, 1:4], rows[:, 4:7], i0, fbuf, ibuf)
+
+
+# ------------------------------------------------------------------------------ estimate row, corrections
+# ``Ekf.estimate_row`` layout (``estimate_row.py`` documents it and names the columns)
+ROW_TIME = 0
+ROW_EST = 1
+ROW_HEALTHY = ROW_EST + NEO
+ROW_NIS = ROW_HEALTHY + 1
+ROW_INNOV = ROW_NIS + NSENS
+ROW_COUNT = ROW_INNOV + NSENS
+ROW_SIZE = ROW_COUNT + NPC
+NOT_HANDLED = -1.0  # the ``*_fuse`` kernels' "not the plain fusion: nothing changed, use the Python path"
+
+
+@njit(cache=True)
+def row_into(xs, P, fbuf, ibuf, out, t):
+    """``Ekf.estimate_row`` in one call: time, the ``estimate_into`` block (N/E masked as ``Ekf._nan_mask``),
+    healthy, the last NIS/innovation per sensor and the counters (``ROW_COUNTERS``, NaN for absent keys).
+    Returns 0, or -1 (nothing written) when ``out`` is shorter than ``ROW_SIZE``."""
+    if out.shape[0] < ROW_SIZE:
+        return -1
+    py = fbuf[FB_PY:FB_PY + NPY]
+    out[ROW_TIME] = t if t == t else 0.0
+    if (t - py[PY_TGPS]) <= py[PY_GPSTO] or (t - py[PY_TPOS]) <= py[PY_POSTO]:
+        mask = 0
+    else:
+        mask = 1 if py[PY_DRAG] > 0.5 else 3
+    code = estimate_into(xs, P, fbuf[FB_MEM:FB_MEM + NMEM], out[ROW_EST:ROW_HEALTHY], mask, py[PY_ATTV])
+    out[ROW_HEALTHY] = 1.0 if (py[PY_INIT] > 0.5 and code == 2) else 0.0
+    for i in range(NSENS):
+        out[ROW_NIS + i] = py[PY_NIS + i]
+        out[ROW_INNOV + i] = py[PY_INNOV + i]
+    for i in range(NPC):
+        v = ibuf[IB_PC + i]
+        out[ROW_COUNT + i] = np.nan if v < 0 else float(v)
+    out[ROW_COUNT + SACC] += float(ibuf[IB_CNT + CAREJ])
+    out[ROW_COUNT + C_IMU_NAN] += float(ibuf[IB_CNT + CNAN])
+    out[ROW_COUNT + C_GYRO_SPIKE] += float(ibuf[IB_CNT + CGSPIKE])
+    out[ROW_COUNT + C_ACCEL_SPIKE] += float(ibuf[IB_CNT + CASPIKE])
+    out[ROW_COUNT + C_NUMERICAL] += float(ibuf[IB_CNT + CANAN])
+    return 0
+
+
+@njit(cache=True)
+def _fuse_packed(xs, P, fbuf, ibuf, s, m, gate):
+    """``Ekf._fuse`` on the packed scratch (innovation ``FB_OUT + 2``, H ``FB_H``, R ``FB_RM``, m rows): the gated
+    Joseph update and its bookkeeping (counters, consecutive rejections, last NIS; the innovation for m = 1 —
+    ``Ekf`` stores the norm of longer ones itself, with numpy's dot). Returns the NIS (NaN: numerical failure)."""
+    innov = fbuf[FB_OUT + 2:FB_OUT + 2 + m]
+    H = fbuf[FB_H:FB_H + m * NE].reshape((m, NE))
+    Rm = fbuf[FB_RM:FB_RM + m * m].reshape((m, m))
+    W1 = fbuf[FB_WORK + 2 * NE * NE:FB_WORK + 3 * NE * NE].reshape((NE, NE))
+    W2 = fbuf[FB_WORK + 3 * NE * NE:FB_H].reshape((NE, NE))
+    py = fbuf[FB_PY:FB_PY + NPY]
+    dx = fbuf[FB_OUT + 8:FB_OUT + 8 + NE]
+    if m == 1:
+        V = fbuf[FB_WORK:FB_WORK + 3 * NE].reshape((3, NE))  # (rows of the IMU kernel's F: scratch)
+        nis = joseph_update1(xs, P, innov, H, Rm, gate, py[PY_FLOOR], dx, W1, W2, V, ibuf[IB_IWORK:IB_IWORK + NE])
+        py[PY_INNOV + s] = abs(innov[0])
+    else:
+        nis = joseph_update(xs, P, innov, H, Rm, gate, False, py[PY_FLOOR], dx, W1, W2)
+    if not nis == nis:
+        ibuf[IB_PC + C_NUMERICAL] += 1
+        return nis
+    py[PY_NIS + s] = nis
+    if nis > gate:
+        ibuf[IB_PC + s] += 1
+        ibuf[IB_CONSEC + s] += 1
+        return nis
+    ibuf[IB_CONSEC + s] = 0
+    return nis
+
+
+@njit(cache=True)
+def _clear_hr(fbuf, m):
+    """Zero the first m rows of the packed H and the m×m R."""
+    for i in range(m * NE):
+        fbuf[FB_H + i] = 0.0
+    for i in range(m * m):
+        fbuf[FB_RM + i] = 0.0
+
+
+@njit(cache=True)
+def range_fuse(xs, P, fbuf, ibuf, range_m, valid, min_m, max_m):
+    """``Ekf.correct_range`` when the sample is usable, the height initialized and no reset due: the NIS;
+    otherwise ``NOT_HANDLED`` with nothing changed. The same arithmetic as the Python method."""
+    py = fbuf[FB_PY:FB_PY + NPY]
+    x, y = xs[XQ + 1], xs[XQ + 2]
+    c22 = 1.0 - 2.0 * (x * x + y * y)
+    if not (valid and math.isfinite(range_m) and min_m <= range_m and range_m <= max_m and c22 >= py[PY_RCOSMAX]):
+        return NOT_HANDLED
+    if py[PY_HINIT] < 0.5 or ibuf[IB_CONSEC + SRANGE] >= py[PY_RESETN]:
+        return NOT_HANDLED
+    _clear_hr(fbuf, 1)
+    fbuf[FB_OUT + 2] = range_m * c22 + xs[XP + 2]
+    fbuf[FB_H + EP + 2] = -1.0
+    fbuf[FB_RM] = math.pow(py[PY_RSIG] * c22, py[PY_TWO])  # (σ·c22) ** 2 as numpy computes it
+    return _fuse_packed(xs, P, fbuf, ibuf, SRANGE, 1, py[PY_GATE1])
+
+
+@njit(cache=True)
+def baro_fuse(xs, P, fbuf, ibuf, alt):
+    """``Ekf.correct_baro`` for a finite altitude once the offset is set and no reset is due (else ``NOT_HANDLED``)."""
+    py = fbuf[FB_PY:FB_PY + NPY]
+    if not math.isfinite(alt) or py[PY_BINIT] < 0.5 or ibuf[IB_CONSEC + SBARO] >= py[PY_RESETN]:
+        return NOT_HANDLED
+    _clear_hr(fbuf, 1)
+    sb = py[PY_BSIG]
+    fbuf[FB_OUT + 2] = alt - (-xs[XP + 2] + xs[XBB])
+    fbuf[FB_H + EP + 2] = -1.0
+    fbuf[FB_H + EBB] = 1.0
+    fbuf[FB_RM] = sb * sb
+    return _fuse_packed(xs, P, fbuf, ibuf, SBARO, 1, py[PY_GATE1])
+
+
+@njit(cache=True)
+def heading_from_mag_c(mag, phi, theta, declination_rad):
+    """``tilt.heading_from_mag``, compiled (the same operations in the same order)."""
+    mx, my, mz = mag[0], mag[1], mag[2]
+    cf, sf, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    mlx = ct * mx + st * sf * my + st * cf * mz
+    mly = cf * my - sf * mz
+    if not math.hypot(mlx, mly) > 1e-9:
+        return math.nan
+    return (math.atan2(-mly, mlx) + declination_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def mag_fuse(xs, P, fbuf, ibuf, mag):
+    """``Ekf.correct_mag`` for a finite heading once the yaw is set and no reset is due (else ``NOT_HANDLED``)."""
+    py = fbuf[FB_PY:FB_PY + NPY]
+    e = fbuf[FB_OUT + 8:FB_OUT + 11]  # (dx scratch: written by the update later)
+    euler_from_quat(xs[XQ:XQ + 4], e)
+    psi_m = heading_from_mag_c(mag, e[0], e[1], py[PY_MDECL])
+    if not math.isfinite(psi_m) or py[PY_YAWINIT] < 0.5 or ibuf[IB_CONSEC + SMAG] >= py[PY_RESETN]:
+        return NOT_HANDLED
+    _clear_hr(fbuf, 1)
+    heading_model(xs, psi_m, py[PY_MSIG], fbuf[FB_OUT + 2:FB_OUT + 3], fbuf[FB_H:FB_H + NE].reshape((1, NE)),
+                  fbuf[FB_RM:FB_RM + 1].reshape((1, 1)))
+    return _fuse_packed(xs, P, fbuf, ibuf, SMAG, 1, py[PY_GATE1])
+
+
+@njit(cache=True)
+def gps_fuse(xs, P, fbuf, ibuf, pn, pe, pd, vel, eph, epv):
+    """``Ekf.correct_gps`` after its origin is set, with no reset due: innovation, H, R (velocity rows when
+    ``vel`` is finite) and ``_fuse_packed``; ``pn, pe, pd`` computed by the caller as the Python method does.
+    Returns the NIS, or ``NOT_HANDLED`` (nothing changed) when a reset is due."""
+    py = fbuf[FB_PY:FB_PY + NPY]
+    if ibuf[IB_CONSEC + SGPS] >= py[PY_RESETN]:
+        return NOT_HANDLED
+    use_vel = math.isfinite(vel[0]) and math.isfinite(vel[1]) and math.isfinite(vel[2])
+    m = 6 if use_vel else 3
+    py[PY_M] = m
+    _clear_hr(fbuf, m)
+    H = fbuf[FB_H:FB_H + m * NE].reshape((m, NE))
+    Rm = fbuf[FB_RM:FB_RM + m * m].reshape((m, m))
+    innov = fbuf[FB_OUT + 2:FB_OUT + 2 + m]
+    innov[0] = pn - xs[XP]
+    innov[1] = pe - xs[XP + 1]
+    innov[2] = pd - xs[XP + 2]
+    for k in range(3):
+        H[k, EP + k] = 1.0
+    smin = py[PY_GPSMIN]
+    sh = smin if smin > eph else eph  # max(eph, smin) as Python evaluates it
+    sv = smin if smin > epv else epv
+    Rm[0, 0] = sh * sh
+    Rm[1, 1] = sh * sh
+    Rm[2, 2] = sv * sv
+    if use_vel:
+        for k in range(3):
+            innov[3 + k] = vel[k] - xs[XV + k]
+            H[3 + k, EV + k] = 1.0
+            Rm[3 + k, 3 + k] = py[PY_GPSV2]
+    return _fuse_packed(xs, P, fbuf, ibuf, SGPS, m, py[PY_GATE6] if use_vel else py[PY_GATE3])

@@ -21,7 +21,12 @@
   held and counted, gated measurements counted in ``StateEstimate.rejected``.
 * IMU blocks: ``predict_batch(t, gyro, accel)`` runs a block of IMU rows in one compiled call
   (``_ekf_kernels.imu_batch``), bit-identical to ``predict`` per row. ``estimate_row()`` is the estimate as one
-  flat float64 row (``ROW_*`` layout, ``ROW_NAMES``) and ``state_estimate_from_row`` turns it back into it.
+  flat float64 row (``ROW_*`` layout, ``ROW_NAMES``; one compiled call, ``_ekf_kernels.row_into``) and
+  ``state_estimate_from_row`` turns it back into it.
+* Compiled corrections: ``process``/``correct`` run the plain range/baro/mag/GPS fusion as one compiled call
+  (``_ekf_kernels.*_fuse``: the same arithmetic and bookkeeping as the ``correct_*`` methods, bit for bit);
+  NaN/invalid samples, initializations, resets and fields of other types take the Python methods. Counters,
+  consecutive rejections, flags and the last NIS/innovations are kept in the packed buffers for that.
 """
 
 from __future__ import annotations
@@ -57,7 +62,6 @@ from sitl.rotations import euler_to_quat
 ERR_NAMES = K.ERR_NAMES
 _imu_step = K.imu_step_packed
 EARTH_RADIUS_M = 6378137.0
-_SENSORS = ("accel", "range", "baro", "mag", "gps")
 _F64 = np.dtype(np.float64)
 _NDARRAY = np.ndarray
 POSITION_TIMEOUT_S = 0.5  # pos_ned_m is reported within this time after an external-position fusion
@@ -87,6 +91,23 @@ _imu_batch = K.imu_batch
 _imu_batch_rows = K.imu_batch_rows
 if K.BT != 0:
     raise ImportError("predict_batch's literal indices assume this batch-region layout")
+_row_into = K.row_into
+_BNIS, _BINNOV = K.BNIS, K.BINNOV
+if K.BF_ACC != 2:
+    raise ImportError("predict_batch's literal flag assumes K.BF_ACC == 2")
+_range_fuse, _baro_fuse, _mag_fuse, _gps_fuse = K.range_fuse, K.baro_fuse, K.mag_fuse, K.gps_fuse
+_CI = {k: i for i, k in enumerate(ROW_COUNTERS)}  # counter -> index in ``Ekf._pc``
+_SI = {k: i for i, k in enumerate(ROW_SENSORS)}  # sensor -> index (NIS, innovation, gated counter, consec)
+if any(_CI[k] != i for k, i in _SI.items() if k != "accel"):
+    raise ImportError("a sensor's gated-measurement counter must have the sensor's index")
+_REJ_KEYS = ("range", "baro", "mag", "gps", "position")
+_DROP_KEYS = ("imu_time", "imu_gap", "range_invalid", "baro_nan", "mag_nan", "gps_nan", "numerical", "resets",
+              "malformed", "position_nan")
+_KERNEL_COUNTERS = ((K.CAREJ, _CI["accel"]), (K.CNAN, _CI["imu_nan"]), (K.CGSPIKE, _CI["gyro_spike"]),
+                    (K.CASPIKE, _CI["accel_spike"]), (K.CANAN, _CI["numerical"]))
+if _KERNEL_COUNTERS[1:] != ((K.CNAN, K.C_IMU_NAN), (K.CGSPIKE, K.C_GYRO_SPIKE), (K.CASPIKE, K.C_ACCEL_SPIKE),
+                            (K.CANAN, K.C_NUMERICAL)):
+    raise ImportError("K.C_* disagree with ROW_COUNTERS")
 
 
 
@@ -158,6 +179,7 @@ class Ekf(SampleRouting):
         self._mem = fb[K.FB_MEM:K.FB_MEM + K.NMEM]
         self._cnt = ib[K.IB_CNT:K.IB_CNT + K.NCNT]
         self._gate = {m: float(chi2.ppf(c.gate_probability, m)) for m in range(1, 7)}
+        self._gate1 = self._gate[1]
         # work buffers (no allocation per sample)
         n = K.NE
         self._W1 = np.zeros((n, n))
@@ -175,7 +197,32 @@ class Ekf(SampleRouting):
         b[K.BGPSTO] = c.gps_timeout_s
         b[K.BMAXGAP] = c.max_gap_s
         b[K.BLPF] = 1.0 if self._rate_lpf is not None else 0.0
-        self._row_tail: tuple | None = None  # estimate_row's (dicts it was built from, NIS..counter columns)
+        # Python-side state mirrored for the compiled output row and corrections (K.PY_*), counters (K.IB_PC,
+        # ``ROW_COUNTERS`` order, -1: key absent) and consecutive rejections (K.IB_CONSEC, ``ROW_SENSORS`` order)
+        self._py = py = fb[K.FB_PY:K.FB_PY + K.NPY]
+        py[K.PY_DRAG] = 1.0 if self._drag_mode else 0.0
+        py[K.PY_ATTV] = c.health_att_sigma_max_rad ** 2
+        py[K.PY_GPSTO] = c.gps_timeout_s
+        py[K.PY_POSTO] = POSITION_TIMEOUT_S
+        py[K.PY_GATE1], py[K.PY_GATE3], py[K.PY_GATE6] = self._gate[1], self._gate[3], self._gate[6]
+        py[K.PY_FLOOR] = c.cov_floor
+        py[K.PY_RSIG] = c.range_sigma_m
+        py[K.PY_RCOSMAX] = math.cos(c.range_max_tilt_rad)
+        py[K.PY_BSIG] = c.baro_sigma_m
+        py[K.PY_MSIG] = c.mag_heading_sigma_rad
+        py[K.PY_MDECL] = c.mag_declination_rad
+        py[K.PY_RESETN] = c.gate_reset_count
+        py[K.PY_GPSMIN] = c.gps_pos_sigma_min_m
+        py[K.PY_GPSV2] = c.gps_vel_sigma_m_s ** 2
+        py[K.PY_TWO] = 2.0
+        self._rnis = py[K.PY_NIS:K.PY_NIS + K.NSENS]
+        self._rinnov = py[K.PY_INNOV:K.PY_INNOV + K.NSENS]
+        self._pc = ib[K.IB_PC:K.IB_PC + K.NPC]
+        self._consec = ib[K.IB_CONSEC:K.IB_CONSEC + K.NSENS]
+        self._counters = ib[K.IB_CNT:K.IB_CONSEC]  # kernel + Python-side counters: the ``rejected`` cache key
+        self._gps_innov = {m: fb[K.FB_OUT + 2:K.FB_OUT + 2 + m] for m in (3, 6)}
+        self._fast = {RangeSample: self._fast_range, BaroSample: self._fast_baro, MagSample: self._fast_mag,
+                      GpsSample: self._fast_gps}
         self.reset()
 
     # ------------------------------------------------------------------------------------ state
@@ -189,6 +236,7 @@ class Ekf(SampleRouting):
         self._t = math.nan
         self._prm[K.PWRW] = 0.0  # the wind walk is off until GPS / external position is fused again
         self._initialized = False
+        self._py[K.PY_INIT] = 0.0
         self._init_t0 = math.nan
         self._init_g: list[np.ndarray] = []
         self._init_a: list[np.ndarray] = []
@@ -201,13 +249,14 @@ class Ekf(SampleRouting):
         self._pos_init = False
         self._wind_on = False
         self._sync_fix()
-        self._consec = dict.fromkeys(_SENSORS, 0)
+        self._consec[:] = 0
         self._bufs: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-        self._rejected = {s: 0 for s in ("range", "baro", "mag", "gps")}
-        self._dropped = {s: 0 for s in ("imu_time", "imu_gap", "range_invalid", "baro_nan", "mag_nan", "gps_nan",
-                                         "numerical", "resets", "malformed")}
+        self._pc[:] = 0
+        self._pc[_CI["position"]] = self._pc[_CI["position_nan"]] = -1  # keys appear with the first PositionSample
         self._nis: dict[str, float] = {}
         self._innovations: dict[str, float] = {}
+        self._rnis[:] = math.nan
+        self._rinnov[:] = math.nan
         self._diverged = False
         # estimate() hands out copies of these dicts and reuses them until something changes (never mutated
         # after being handed out): ``_ni_dirty`` is set wherever nis/innovations change; ``rejected`` is
@@ -215,12 +264,47 @@ class Ekf(SampleRouting):
         self._ni_dirty = True
         self._nis_out: dict[str, float] = {}
         self._innov_out: dict[str, float] = {}
-        self._rej_key: tuple | None = None
+        self._rej_key: bytes | None = None
         self._rej_out: dict[str, int] = {}
 
     @property
     def initialized(self) -> bool:
         return self._initialized
+
+    # flags the compiled corrections read (kept in the packed buffer)
+    @property
+    def _height_init(self) -> bool:
+        return bool(self._py[K.PY_HINIT] > 0.5)
+
+    @_height_init.setter
+    def _height_init(self, v: bool) -> None:
+        self._py[K.PY_HINIT] = 1.0 if v else 0.0
+
+    @property
+    def _baro_init(self) -> bool:
+        return bool(self._py[K.PY_BINIT] > 0.5)
+
+    @_baro_init.setter
+    def _baro_init(self, v: bool) -> None:
+        self._py[K.PY_BINIT] = 1.0 if v else 0.0
+
+    @property
+    def _yaw_from_mag(self) -> bool:
+        return bool(self._py[K.PY_YAWINIT] > 0.5)
+
+    @_yaw_from_mag.setter
+    def _yaw_from_mag(self, v: bool) -> None:
+        self._py[K.PY_YAWINIT] = 1.0 if v else 0.0
+
+    @property
+    def _rejected(self) -> dict[str, int]:
+        """Gated measurements of range/baro/mag/gps(/position) (a fresh dict)."""
+        return {k: int(self._pc[_CI[k]]) for k in _REJ_KEYS if self._pc[_CI[k]] >= 0}
+
+    @property
+    def _dropped(self) -> dict[str, int]:
+        """Python-side dropped/reset counts by reason (a fresh dict)."""
+        return {k: int(self._pc[_CI[k]]) for k in _DROP_KEYS if self._pc[_CI[k]] >= 0}
 
     @property
     def at_rest(self) -> bool:
@@ -272,6 +356,7 @@ class Ekf(SampleRouting):
         self._mem[K.MOMEGA:K.MOMEGA + 3] = self._mem[K.MGPREV:K.MGPREV + 3] - self.xs[K.XBG:K.XBG + 3]
         self._mem[K.MEA:K.MEA + 3] = self._mem[K.MAPREV:K.MAPREV + 3]
         self._initialized = True
+        self._py[K.PY_INIT] = 1.0
 
     def _initialize_from_window(self, imu: ImuSample) -> None:
         """Seed 000 tilt from the mean specific force of the init window (see ``tilt.tilt_from_accel``)."""
@@ -300,7 +385,7 @@ class Ekf(SampleRouting):
                 a = np.asarray(imu.accel_frd_m_s2, dtype=float).reshape(3)
                 t = float(t)
             except (TypeError, ValueError):
-                self._dropped["malformed"] += 1
+                self._pc[_CI["malformed"]] += 1
                 return
             if not (np.all(np.isfinite(g)) and np.all(np.isfinite(a)) and math.isfinite(t)):
                 self._cnt[K.CNAN] += 1
@@ -314,10 +399,10 @@ class Ekf(SampleRouting):
             return
         dt = t - self._t
         if not dt > 0.0:  # NaN time, duplicate or out of order
-            self._dropped["imu_time"] += 1
+            self._pc[_CI["imu_time"]] += 1
             return
         if dt > self.config.max_gap_s:
-            self._dropped["imu_gap"] += 1
+            self._pc[_CI["imu_gap"]] += 1
         gyro = imu.gyro_frd_rad_s
         acc = imu.accel_frd_m_s2
         try:
@@ -328,7 +413,7 @@ class Ekf(SampleRouting):
                 acc = self._acc_buf
                 acc[:] = imu.accel_frd_m_s2
         except (TypeError, ValueError):  # not three numbers
-            self._dropped["malformed"] += 1
+            self._pc[_CI["malformed"]] += 1
             return
         st = _imu_step(self.xs, self.P, gyro, acc, dt, self._fbuf, self._ibuf)
         if st == 1:
@@ -402,7 +487,11 @@ class Ekf(SampleRouting):
         if flags < 0:
             raise ValueError("IMU block shapes do not match: want t (n,), gyro (n, 3), accel (n, 3) or rows (n, 7)")
         self._t = b.item(0)  # K.BT
-        if flags:
+        if flags == 2:  # K.BF_ACC alone (the common case): as ``_batch_events``
+            self._nis["accel"] = b.item(_BNIS)
+            self._innovations["accel"] = b.item(_BINNOV)
+            self._ni_dirty = True
+        elif flags:
             self._batch_events(flags)
 
     def _fix_fused(self) -> None:
@@ -413,10 +502,12 @@ class Ekf(SampleRouting):
         self._sync_fix()
 
     def _sync_fix(self) -> None:
-        """Mirror max(t_gps, t_pos) and the wind flag into the batch region; call wherever one of them changes."""
+        """Mirror t_gps, t_pos and the wind flag into the packed buffer; call wherever one of them changes."""
         b = self._batch
         b[K.BTFIX] = max(self._t_gps, self._t_pos)
         b[K.BWIND] = 1.0 if self._wind_on else 0.0
+        self._py[K.PY_TGPS] = self._t_gps
+        self._py[K.PY_TPOS] = self._t_pos
 
     def _batch_events(self, flags: int) -> None:
         """Fold what ``imu_batch`` reported (``K.BF_*`` flags) into the Python-side state."""
@@ -425,9 +516,9 @@ class Ekf(SampleRouting):
             nt, ng = int(b[K.BNTIME]), int(b[K.BNGAP])
             b[K.BNTIME] = b[K.BNGAP] = 0.0
             if nt:
-                self._dropped["imu_time"] += nt
+                self._pc[_CI["imu_time"]] += nt
             if ng:
-                self._dropped["imu_gap"] += ng
+                self._pc[_CI["imu_gap"]] += ng
         if flags & K.BF_ACC:
             self._nis["accel"] = b.item(K.BNIS)
             self._innovations["accel"] = b.item(K.BINNOV)
@@ -450,26 +541,29 @@ class Ekf(SampleRouting):
         gate = self._gate[m]
         nis = K.joseph_update(self.xs, self.P, innov, H, Rm, gate, False, self.config.cov_floor, self._dx,
                               self._W1, self._W2)
-        self._innovations[sensor] = abs(float(innov[0])) if m == 1 else float(math.sqrt(innov @ innov))
+        si = _SI[sensor]
+        self._innovations[sensor] = self._rinnov[si] = (abs(float(innov[0])) if m == 1
+                                                        else float(math.sqrt(innov @ innov)))
         self._ni_dirty = True
         if not nis == nis:
-            self._dropped["numerical"] += 1
+            self._pc[_CI["numerical"]] += 1
             return False
-        self._nis[sensor] = nis
+        self._nis[sensor] = self._rnis[si] = nis
         if nis > gate:
-            self._rejected[sensor] += 1
-            self._consec[sensor] += 1
+            self._pc[si] += 1  # (the gated count of sensor ``si`` is counter ``si``)
+            self._consec[si] += 1
             return False
-        self._consec[sensor] = 0
+        self._consec[si] = 0
         return True
 
     def _reset_due(self, sensor: str) -> bool:
         """After ``gate_reset_count`` consecutive rejections the sensor is believed again: its states are reset
         to the measurement (a persistent step — new ground level, magnetic disturbance gone — not an outlier)."""
-        if self._consec[sensor] < self.config.gate_reset_count:
+        si = _SI[sensor]
+        if self._consec[si] < self.config.gate_reset_count:
             return False
-        self._consec[sensor] = 0
-        self._dropped["resets"] += 1
+        self._consec[si] = 0
+        self._pc[_CI["resets"]] += 1
         return True
 
     def _reset_states(self, idx: list[int], values: list[float], variances: list[float]) -> None:
@@ -498,7 +592,7 @@ class Ekf(SampleRouting):
         """Rangefinder: tilt-compensated height h = r·cosφ·cosθ = -p_d (flat ground at p_d = 0)."""
         c22 = self._r22()
         if not range_is_usable(r, c22, self.config.range_max_tilt_rad):
-            self._dropped["range_invalid"] += 1
+            self._pc[_CI["range_invalid"]] += 1
             return False
         if not self._height_init or self._reset_due("range"):
             # first usable range (or a persistent step): p_d = -h
@@ -515,7 +609,7 @@ class Ekf(SampleRouting):
         """Barometer: pressure altitude = -p_d + b_baro; the offset is set by the first sample."""
         alt = b.pressure_altitude_m
         if not math.isfinite(alt):
-            self._dropped["baro_nan"] += 1
+            self._pc[_CI["baro_nan"]] += 1
             return False
         sb = self.config.baro_sigma_m
         if not self._baro_init or self._reset_due("baro"):
@@ -545,7 +639,7 @@ class Ekf(SampleRouting):
         phi, theta, psi = self._euler()
         psi_m = heading_from_mag(mag, phi, theta, self.config.mag_declination_rad)
         if not math.isfinite(psi_m):
-            self._dropped["mag_nan"] += 1
+            self._pc[_CI["mag_nan"]] += 1
             return False
         if not self._yaw_from_mag or self._reset_due("mag"):
             self.xs[K.XQ:K.XQ + 4] = euler_to_quat(phi, theta, psi_m)
@@ -559,7 +653,7 @@ class Ekf(SampleRouting):
         """GPS: NED position (flat earth around the first fix) and NED velocity."""
         vel = np.asarray(s.vel_ned_m_s, dtype=float)
         if s.fix_type < 3 or not all(math.isfinite(v) for v in (s.lat_deg, s.lon_deg, s.alt_m)):
-            self._dropped["gps_nan"] += 1
+            self._pc[_CI["gps_nan"]] += 1
             return False
         if self._gps_origin is None:
             # origin: the current horizontal estimate is (0, 0); the current p_d maps to this altitude
@@ -613,14 +707,14 @@ class Ekf(SampleRouting):
         as the first GPS fix does; persistent rejections reset the position (``gate_reset_count``).
         Positions are in the estimator's NED frame (the mocap origin); do not mix with GPS (own origin).
         """
-        if "position" not in self._rejected:
-            self._rejected["position"] = 0
-            self._dropped["position_nan"] = 0
-            self._consec["position"] = 0
+        if self._pc[_CI["position"]] < 0:
+            self._pc[_CI["position"]] = 0
+            self._pc[_CI["position_nan"]] = 0
+            self._consec[_SI["position"]] = 0
         pos = np.asarray(s.pos_ned_m, dtype=float).reshape(3)
         sig = float(s.sigma_m)
         if not (np.all(np.isfinite(pos)) and math.isfinite(sig) and sig >= 0.0 and math.isfinite(float(s.time_s))):
-            self._dropped["position_nan"] += 1
+            self._pc[_CI["position_nan"]] += 1
             return False
         sig = max(sig, POSITION_SIGMA_MIN_M)
         if not self._pos_init:
@@ -648,8 +742,92 @@ class Ekf(SampleRouting):
 
     def correct(self, sample) -> StateEstimate:
         """Fuse one Range/Baro/Mag/Gps/Position sample (an ImuSample is predicted); returns the estimate after it."""
-        self._correct(sample)
+        self.process(sample)
         return self.estimate()
+
+    # compiled corrections (``K.*_fuse``): the common case of ``correct_*`` (a plain fusion) in one call, the same
+    # arithmetic and bookkeeping; None when the sample takes the Python path (fields of other types, NaN,
+    # initialization, reset due: the kernel changed nothing)
+    def _fast_range(self, r: RangeSample) -> bool | None:
+        rm, valid, mn, mx = r.range_m, r.valid, r.min_range_m, r.max_range_m
+        if type(rm) is not float or type(valid) is not bool or type(mn) is not float or type(mx) is not float:
+            return None
+        nis = _range_fuse(self.xs, self.P, self._fbuf, self._ibuf, rm, valid, mn, mx)
+        if nis < 0.0:  # K.NOT_HANDLED
+            return None
+        self._innovations["range"] = self._rinnov.item(1)  # K.SRANGE
+        self._ni_dirty = True
+        if nis != nis:
+            return False
+        self._nis["range"] = nis
+        return nis <= self._gate1
+
+    def _fast_baro(self, b: BaroSample) -> bool | None:
+        alt = b.pressure_altitude_m
+        if type(alt) is not float:
+            return None
+        nis = _baro_fuse(self.xs, self.P, self._fbuf, self._ibuf, alt)
+        if nis < 0.0:
+            return None
+        self._innovations["baro"] = self._rinnov.item(2)  # K.SBARO
+        self._ni_dirty = True
+        if nis != nis:
+            return False
+        self._nis["baro"] = nis
+        return nis <= self._gate1
+
+    def _fast_mag(self, m: MagSample) -> bool | None:
+        mag = m.mag_frd_gauss
+        if type(mag) is not _NDARRAY or (mag.dtype is not _F64 and mag.dtype != _F64) or mag.shape != (3,):
+            return None
+        nis = _mag_fuse(self.xs, self.P, self._fbuf, self._ibuf, mag)
+        if nis < 0.0:
+            return None
+        self._innovations["mag"] = self._rinnov.item(3)  # K.SMAG
+        self._ni_dirty = True
+        if nis != nis:
+            return False
+        self._nis["mag"] = nis
+        return nis <= self._gate1
+
+    def _fast_gps(self, s: GpsSample) -> bool | None:
+        origin = self._gps_origin
+        if origin is None:
+            return None
+        vel, fix = s.vel_ned_m_s, s.fix_type
+        lat, lon, alt, eph, epv = s.lat_deg, s.lon_deg, s.alt_m, s.eph_m, s.epv_m
+        if (type(vel) is not _NDARRAY or (vel.dtype is not _F64 and vel.dtype != _F64) or vel.shape != (3,)
+                or type(fix) is not int
+                or type(lat) is not float or type(lon) is not float or type(alt) is not float
+                or type(eph) is not float or type(epv) is not float or fix < 3
+                or not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt))):
+            return None
+        lat0, lon0, alt0, pd0 = origin  # as ``correct_gps``
+        try:
+            pn = math.radians(lat - lat0) * EARTH_RADIUS_M
+            pe = math.radians(lon - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+            pd = pd0 - (alt - alt0)
+        except Exception:  # (an origin of other types): the Python method does and counts exactly what it does
+            return None
+        try:
+            nis = _gps_fuse(self.xs, self.P, self._fbuf, self._ibuf, pn, pe, pd, vel, eph, epv)
+        except (TypeError, ValueError, IndexError):  # (a singular innovation covariance: as ``_correct``)
+            self._pc[_CI["malformed"]] += 1
+            return False
+        if nis < 0.0:
+            return None
+        m = 6 if self._py[K.PY_M] > 4.5 else 3  # the kernel's choice: velocity rows when vel is finite
+        innov = self._gps_innov[m]
+        self._innovations["gps"] = self._rinnov[K.SGPS] = float(math.sqrt(innov @ innov))  # numpy's dot, as _fuse
+        self._ni_dirty = True
+        if nis != nis:
+            return False
+        self._nis["gps"] = nis
+        if nis > self._gate[m]:
+            return False
+        self._t_gps = self._t
+        self._fix_fused()
+        return True
 
     def _correct(self, sample) -> bool:
         if isinstance(sample, ImuSample):
@@ -670,15 +848,22 @@ class Ekf(SampleRouting):
                 return self.correct_position(sample)
             return self.correct_gps(sample)
         except (TypeError, ValueError, IndexError):  # malformed fields (wrong shape, not numbers)
-            self._dropped["malformed"] += 1
+            self._pc[_CI["malformed"]] += 1
             return False
 
     def process(self, sample) -> bool:
         """Route any sample like ``update`` without building a StateEstimate (the hot-loop path); True if
         the sample was used (predicted, fused, or used to initialize/reset a state)."""
-        if type(sample) is ImuSample:
+        tp = type(sample)
+        if tp is ImuSample:
             self.predict(sample)
             return True
+        if self._initialized:
+            fast = self._fast.get(tp)
+            if fast is not None:
+                r = fast(sample)
+                if r is not None:
+                    return r
         return self._correct(sample)
 
     # ------------------------------------------------------------------------------------ output
@@ -688,19 +873,19 @@ class Ekf(SampleRouting):
         return dict(self._rejected_cached())
 
     def _build_rejected(self) -> dict[str, int]:
-        nan, gspike, aspike, arej, anum, _ = self._cnt.tolist()
-        out = {"accel": arej, **self._rejected, "imu_nan": nan, "gyro_spike": gspike, "accel_spike": aspike,
-               **self._dropped}
-        out["numerical"] += anum
-        return out
+        """``ROW_COUNTERS`` in order (absent keys left out): the Python-side counters plus the kernel's."""
+        pc = self._pc.tolist()
+        cnt = self._cnt.tolist()
+        for kc, i in _KERNEL_COUNTERS:
+            pc[i] += cnt[kc]
+        return {k: v for k, v in zip(ROW_COUNTERS, pc, strict=True) if v >= 0}
 
     def _rejected_cached(self) -> dict[str, int]:
         """The ``rejected`` dict, rebuilt only when a counter changed (callers must not mutate it)."""
-        key = self._rej_key
-        cb = self._cnt.tobytes()
-        if key is None or key[0] != cb or key[1] != self._rejected or key[2] != self._dropped:
+        cb = self._counters.tobytes()
+        if cb != self._rej_key:
             self._rej_out = self._build_rejected()
-            self._rej_key = (cb, dict(self._rejected), dict(self._dropped))
+            self._rej_key = cb
         return self._rej_out
 
     def _nan_mask(self, t: float) -> int:
@@ -767,28 +952,12 @@ class Ekf(SampleRouting):
 
     def estimate_row(self, out: np.ndarray | None = None) -> np.ndarray:
         """The estimate as one flat float64 row (``ROW_*`` layout, ``ROW_NAMES``; ``ROW_SIZE`` values), written
-        into ``out`` when given. ``state_estimate_from_row`` turns it back into the ``estimate()`` value."""
+        into ``out`` when given. ``state_estimate_from_row`` turns it back into the ``estimate()`` value.
+        One compiled call (``K.row_into``) from the mirrored state (``_py``, ``_pc``)."""
         if out is None:
             out = np.empty(ROW_SIZE)
-        c = self.config
-        t = self._t
-        code = _estimate_into(self.xs, self.P, self._mem, out[ROW_EST:ROW_HEALTHY], self._nan_mask(t),
-                              c.health_att_sigma_max_rad ** 2)
-        out[ROW_TIME] = t if t == t else 0.0
-        out[ROW_HEALTHY] = 1.0 if (self._initialized and code == 2) else 0.0
+        if _row_into(self.xs, self.P, self._fbuf, self._ibuf, out, self._t):
+            raise ValueError(f"an estimate row has {ROW_SIZE} values, got an array of shape {np.shape(out)}")
         if self._rate_lpf is not None:
             out[ROW_RATES:ROW_RATES + 3] = self._rate_lpf.y
-        if self._ni_dirty:  # as estimate(): snapshot the dicts it hands out
-            self._ni_dirty = False
-            self._innov_out = dict(self._innovations)
-            self._nis_out = dict(self._nis)
-        rejected = self._rejected_cached()
-        nis, inn = self._nis_out, self._innov_out
-        tail = self._row_tail
-        if tail is None or tail[0] is not rejected or tail[1] is not nis or tail[2] is not inn:
-            nan = math.nan
-            vals = ([nis.get(k, nan) for k in ROW_SENSORS] + [inn.get(k, nan) for k in ROW_SENSORS]
-                    + [rejected.get(k, nan) for k in ROW_COUNTERS])
-            tail = self._row_tail = (rejected, nis, inn, np.array(vals, dtype=float))
-        out[ROW_NIS:ROW_SIZE] = tail[3]
         return out

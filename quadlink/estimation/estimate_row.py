@@ -18,27 +18,27 @@ ERR_NAMES = K.ERR_NAMES
 # and diag(P)), healthy (0/1), the last NIS then the last innovation of each ``ROW_SENSORS`` entry (NaN: none
 # yet), then the counters of ``ROW_COUNTERS`` (NaN: key absent — the "position" keys appear with the first
 # ``PositionSample``).
-ROW_SENSORS = ("accel", "range", "baro", "mag", "gps", "position")
-ROW_COUNTERS = ("accel", "range", "baro", "mag", "gps", "position", "imu_nan", "gyro_spike", "accel_spike",
-                "imu_time", "imu_gap", "range_invalid", "baro_nan", "mag_nan", "gps_nan", "numerical", "resets",
-                "malformed", "position_nan")
-ROW_TIME = 0
-ROW_EST = 1  # start of the ``estimate_into`` block (K.NEO values, offsets K.EO_*)
+ROW_SENSORS = K.ROW_SENSORS  # ("accel", "range", "baro", "mag", "gps", "position")
+ROW_COUNTERS = K.ROW_COUNTERS  # the ``Ekf.rejected`` keys in order
+ROW_TIME = K.ROW_TIME
+ROW_EST = K.ROW_EST  # start of the ``estimate_into`` block (K.NEO values, offsets K.EO_*)
 ROW_X = ROW_EST + K.EO_X
 ROW_EULER = ROW_EST + K.EO_EUL
 ROW_RATES = ROW_EST + K.EO_RATES
 ROW_COV = ROW_EST + K.EO_COV
-ROW_HEALTHY = ROW_EST + K.NEO
-ROW_NIS = ROW_HEALTHY + 1
-ROW_INNOV = ROW_NIS + len(ROW_SENSORS)
-ROW_COUNT = ROW_INNOV + len(ROW_SENSORS)
-ROW_SIZE = ROW_COUNT + len(ROW_COUNTERS)
+ROW_HEALTHY = K.ROW_HEALTHY
+ROW_NIS = K.ROW_NIS
+ROW_INNOV = K.ROW_INNOV
+ROW_COUNT = K.ROW_COUNT
+ROW_SIZE = K.ROW_SIZE
 _X_NAMES = ("qw", "qx", "qy", "qz", "bg_x", "bg_y", "bg_z", "pn", "pe", "pd", "vn", "ve", "vd", "ba_z",
             "baro_offset", "wind_n", "wind_e")
 ROW_NAMES = (("time_s",) + _X_NAMES + ("phi", "theta", "psi", "p", "q", "r") + tuple(f"var_{n}" for n in ERR_NAMES)
              + ("healthy",) + tuple(f"nis_{s}" for s in ROW_SENSORS) + tuple(f"innov_{s}" for s in ROW_SENSORS)
              + tuple(f"n_{k}" for k in ROW_COUNTERS))
 assert len(ROW_NAMES) == ROW_SIZE and len(_X_NAMES) == K.NX
+assert ROW_HEALTHY == ROW_EST + K.NEO and ROW_INNOV == ROW_NIS + len(ROW_SENSORS) and ROW_SIZE == ROW_COUNT + len(
+    ROW_COUNTERS)
 
 
 def state_estimate_from_row(row: np.ndarray) -> StateEstimate:
