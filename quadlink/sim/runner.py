@@ -14,6 +14,7 @@ feeds its samples to the estimator (the suite then has no GPS: indoors).
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -126,6 +127,7 @@ class ClosedLoop:
         latest: StateEstimate | None = None
         mocap, pos_loop = self.mocap, self.position_loop
         _warm_up(self)
+        gc.freeze()  # what is alive now (modules, numba, the stages) is not traversed by collections in the loop
         wall0 = time.perf_counter()
         # hot loop: bound methods in locals, the plant clock read once per event
         advance_to, poll, predict, process = plant.advance_to, sensors.poll, est.predict, est.process
@@ -254,6 +256,7 @@ class ClosedLoop:
         if tl is not None:
             tl.close()  # the last window (inside the timed run: logging is part of its cost)
         wall = time.perf_counter() - wall0
+        gc.unfreeze()
         if logger is not None:
             for ev in plant.events:
                 logger.log_event(ev)
