@@ -31,7 +31,8 @@ def test_every_field_positional_and_frozen():
     assert fast_constructor(MotorThrusts)(0.1, np.ones(4), True).saturated is True
     r = fast_constructor(RangeSample)(0.0, 1.0, True, "ok", 0.05, 8.0, 1.0, False)
     assert r == RangeSample(0.0, 1.0, True, "ok", 0.05, 8.0, 1.0, False)
-    assert fast_constructor(BaroSample)(0.0, 1000.0, 15.0, 110.0, 1000.0) == BaroSample(0.0, 1000.0, 15.0, 110.0, 1000.0)
+    baro = (0.0, 1000.0, 15.0, 110.0, 1000.0)
+    assert fast_constructor(BaroSample)(*baro) == BaroSample(*baro)
     try:
         w.time_s = 2.0
     except dataclasses.FrozenInstanceError:
