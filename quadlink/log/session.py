@@ -87,6 +87,10 @@ def open_sim_logger(path: str | Path, *, airframe: Any, args: Any, signals: bool
     (``quadlink.log.procwriter``; same file), leaving a list append + column packing in the closed loop.
     """
     meta, atts = sim_metadata(airframe, args)
+    # no fsync for a simulation's log: a SIGKILL leaves the page cache (what the periodic flush wrote) intact,
+    # fsync guards only against an OS crash or power loss, and costs ~10 ms per flush here; hil, vehicle and
+    # offboard logs (quadlink.log.runlog) keep it
+    kw.setdefault("fsync", False)
     if process is None:
         process = use_process_writer()
     lg: McapLogger | ProcessLogger

@@ -858,25 +858,21 @@ class McapLogger:
         r = np.stack([_S2 * (x + y), _S2 * (x - y), _S2 * (w - z), _S2 * (w + z)], axis=1)  # as _tf_msg
         r[r[:, 3] < 0] *= -1.0
         vals = np.hstack([p[:, 1:2], p[:, 0:1], -p[:, 2:3], r])  # translation ENU, rotation x y z w
-        ok = np.isfinite(vals).all(axis=1).tolist()
         t_s = np.asarray(time_s, dtype=float)
         ns = np.maximum(np.rint(t_s * 1e9), 0.0).astype(np.int64)  # as _stamp (round half to even)
-        head = '{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":' + json.dumps(child)
-        fmt = head + ',"translation":{"x":%r,"y":%r,"z":%r},"rotation":{"x":%r,"y":%r,"z":%r,"w":%r}}'
-        q_ = self._queue
+        fmt = (b'{"timestamp":{"sec":%d,"nsec":%d},"parent_frame_id":"world","child_frame_id":'
+               + json.dumps(child).encode()
+               + b',"translation":{"x":%b,"y":%b,"z":%b},"rotation":{"x":%b,"y":%b,"z":%b,"w":%b}}')
         if self._closed:
             self._dropped_after_close += n
             return
-        for t, sec, nsec, v, good, sq in zip(t_s.tolist(), (ns // 1_000_000_000).tolist(),
-                                             (ns % 1_000_000_000).tolist(), vals.tolist(), ok,
-                                             np.asarray(seq).tolist(), strict=True):
-            if good:
-                data = (fmt % (sec, nsec, *v)).encode()
-            else:  # NaN/inf: the JSON encoder's null
-                data = encode_json({"timestamp": _stamp(t), "parent_frame_id": "world", "child_frame_id": child,
-                                    "translation": dict(zip("xyz", v[:3], strict=True)),
-                                    "rotation": dict(zip("xyzw", v[3:], strict=True))})
-            q_.append((ch, int(t * 1e9 + 0.5) if t > 0 else 0, data, sq))
+        # the numbers formatted by one encoder call (shortest round-trip floats, NaN/inf -> null, as encode_json)
+        blob = encode_json(vals.tolist())
+        rows = blob[2:-2].split(b"],[")
+        q_ = self._queue
+        for t, sec, nsec, row, sq in zip(t_s.tolist(), (ns // 1_000_000_000).tolist(), (ns % 1_000_000_000).tolist(),
+                                         rows, np.asarray(seq).tolist(), strict=True):
+            q_.append((ch, int(t * 1e9 + 0.5) if t > 0 else 0, fmt % (sec, nsec, *row.split(b",")), sq))
         if len(q_) >= self._batch:
             self._drain_locked()
 
