@@ -384,6 +384,22 @@ class McapLogger:
         self._last_flush = time.monotonic()
         self.start_unix_s = time.time()
 
+        try:
+            self._start(metadata, attachments, start_message)
+        except OSError as exc:  # e.g. a full disk: a clear error, not a traceback
+            self._closed = True
+            try:
+                self._fh.close()
+            except OSError:
+                pass
+            raise LoggerError(f"cannot write {self.path}: {exc.strerror or exc}") from None
+        self._thread = threading.Thread(target=self._flusher, name="mcap-flush", daemon=True)
+        self._thread.start()
+        self._wthread = threading.Thread(target=self._writer, name="mcap-write", daemon=True)
+        self._wthread.start()
+
+    def _start(self, metadata: dict[str, Any], attachments: dict[str, bytes] | None, start_message: bool) -> None:
+        """Magic, header, the ``quadlink`` metadata record, attachments, the ``/log`` channel."""
         self._write_raw(MAGIC)
         from quadlink import __version__
         Header(profile="", library=f"quadlink {__version__}").write(self._rb)
@@ -405,10 +421,6 @@ class McapLogger:
         self._log_chan = self._channel("/log", "foxglove.Log", S.FOXGLOVE_LOG)
         if start_message:
             self.log_text("quadlink log started", level=2, name="quadlink.log", time_s=0.0)
-        self._thread = threading.Thread(target=self._flusher, name="mcap-flush", daemon=True)
-        self._thread.start()
-        self._wthread = threading.Thread(target=self._writer, name="mcap-write", daemon=True)
-        self._wthread.start()
 
     # ------------------------------------------------------------- low level
     def _write_raw(self, data: bytes | bytearray) -> None:

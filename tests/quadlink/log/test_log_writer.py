@@ -248,3 +248,61 @@ def test_batched_logging_keeps_the_values_at_log_time(tmp_path):
     # file order = call order across deferred samples and immediate dicts
     order = [tp for tp, _t, _m in read_log(path, ["/estimate/state", "/events"])]
     assert order == ["/estimate/state", "/events"] * 5
+
+
+_DISK_FULL = """
+import resource, signal, sys
+import numpy as np
+from quadlink.log.rows import RowSchema
+from quadlink.log.writer import LoggerError, McapLogger
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG instead
+lg = McapLogger(sys.argv[1], metadata={}, chunk_size=4096, start_message=False)
+resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, resource.RLIM_INFINITY))  # the disk is full at 100 kB
+rw = lg.row_writer("/rows", RowSchema("quadlink_msgs/msg/T", [("time_s", "float64", 1), ("v", "float64", 8)]))
+row = np.arange(9.0)
+for i in range(5000):  # ~400 kB of rows: chunks past 100 kB fail in the writer thread, not here
+    rw.append(i * 1e-3, row)
+print("loop done", flush=True)
+try:
+    lg.close()
+except LoggerError as exc:
+    print("close:", exc)
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE / SIGXFSZ semantics of Linux")
+def test_disk_full_is_reported_by_close_not_raised_in_the_loop(tmp_path):
+    """Chunks are written by the logger's writer thread: a failing write (the file size limit standing in for
+    a full disk) does not raise in the producer's loop; close() reports it as a LoggerError naming the file."""
+    path = tmp_path / "full.mcap"
+    r = subprocess.run([sys.executable, "-c", _DISK_FULL, str(path)], capture_output=True, text=True, timeout=60)
+    assert "loop done" in r.stdout, r.stderr
+    assert "close: cannot write" in r.stdout and str(path) in r.stdout, r.stdout + r.stderr
+    if os.path.exists("/dev/full"):  # a disk full from the first chunk: the logger cannot be created
+        from quadlink.log.writer import LoggerError
+
+        with pytest.raises(LoggerError, match="cannot write /dev/full"):
+            McapLogger("/dev/full", metadata={}, attachments={"big.bin": bytes(100_000)})
+
+
+def test_tf_many_equals_tf_one_by_one(tmp_path):
+    """log_tf_many (one encoder call for a batch) writes what log_tf writes, NaN poses included."""
+    rng = np.random.default_rng(3)
+    t = np.sort(rng.uniform(0, 5, 40))
+    p = rng.normal(size=(40, 3))
+    q = rng.normal(size=(40, 4))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    p[5, 1] = np.nan
+    q[7] = np.nan
+    out = {}
+    for mode in ("one", "many"):
+        path = tmp_path / f"{mode}.mcap"
+        lg = McapLogger(path, metadata={}, start_message=False)
+        if mode == "one":
+            for i in range(40):
+                lg.log_tf(float(t[i]), p[i], q[i])
+        else:
+            lg.log_tf_many(t, p, q, lg.take_sequences(40) + np.arange(40))
+        lg.close()
+        out[mode] = [(tp, tt, m) for tp, tt, m in read_log(path, order="call") if tp == "/tf"]
+    assert len(out["one"]) == 40 and out["one"] == out["many"]
