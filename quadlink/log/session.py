@@ -74,8 +74,9 @@ def sim_metadata(airframe: Any, args: Any) -> tuple[dict[str, Any], dict[str, by
 def use_process_writer() -> bool:
     """Default of ``open_sim_logger(process=None)``: the writer process only with ``QUADLINK_LOG_PROCESS=1``.
 
-    Off by default: it lowers the loop's own CPU overhead (~40 % -> ~20 % in scripts/bench_log.py) but adds
-    a writer's CPU on the other core, so run time drops only when a core is free (not on a busy CI box)."""
+    Off by default: the writer process takes every topic as a JSON sample (it has no row channels), which
+    costs the loop more than the in-process row batches of ``quadlink.sim.tick_log`` (scripts/bench_log.py:
+    ~170 % against ~25 % of a 60x-real-time loop); it remains for loggers that must not share the process."""
     return os.environ.get("QUADLINK_LOG_PROCESS", "").strip() == "1"
 
 
