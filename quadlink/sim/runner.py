@@ -31,6 +31,7 @@ from quadlink.guidance.position_loop import PositionLoop
 from quadlink.samples import ImuSample, Setpoint, StateEstimate
 from quadlink.sim.scenarios import Scenario
 from quadlink.sim.tick_log import TickLog, flush_ticks_for
+from sitl import _kernels as PK
 from sitl.airframe import Airframe
 from sitl.environment import Gust, Wind
 from sitl.mocap import Mocap
@@ -41,6 +42,7 @@ from sitl.sensors import SENSOR_NAMES, SensorSuite
 
 RAD2DEG = 180.0 / math.pi
 _PD, _VD = ROW_X + XP + 2, ROW_X + XV + 2  # p_d, v_d in the estimate row
+_R_X = PK.R_X  # the 12-state truth in the plant's truth row
 _NIS_RANGE, _NIS_ACCEL = ROW_NIS + ROW_SENSORS.index("range"), ROW_NIS + ROW_SENSORS.index("accel")
 
 
@@ -117,7 +119,7 @@ class ClosedLoop:
         plant, sensors, est, logger = self.plant, self.sensors, self.estimator, self.logger
         dt_ctrl = 1.0 / self.control_hz
         n_ticks = int(math.floor(duration_s * self.control_hz + 1e-9))
-        rec = _Recorder(n_ticks, self.airframe.n_rotors)
+        rec = _Recorder(n_ticks, self.airframe.n_rotors, len(plant.truth_row()), self.chain, self.idle_cmd_us)
         cmd_us = self.idle_cmd_us.copy()
         plant.set_command(cmd_us)
         armed = False
@@ -133,15 +135,14 @@ class ClosedLoop:
         advance_to, poll, predict, process = plant.advance_to, sensors.poll, est.predict, est.process
         predict_batch, chain = est.predict_batch, self.chain
         cmd_slice, motor_slice = chain.cmd_slice, chain.motor_slice
-        zero_thrust = np.zeros(self.airframe.n_rotors)
         by_row = hasattr(est, "estimate_row")
         estimate_row = est.estimate_row if by_row else None
         tl = None  # a logger with row channels: deferred batches (quadlink.sim.tick_log); else one call a message
         if logger is not None and hasattr(logger, "row_writer"):
             tl = TickLog(logger, rec, self.airframe.n_rotors, estimate_rows=by_row, truth_every=truth_every,
-                         truth_width=len(plant.truth_row()), idle_cmd_us=self.idle_cmd_us, cmd_slice=cmd_slice,
-                         motor_slice=motor_slice,
+                         idle_cmd_us=self.idle_cmd_us, cmd_slice=cmd_slice, motor_slice=motor_slice,
                          flush_ticks=flush_ticks_for(self.control_hz, realtime))
+        next_flush = tl.flush_ticks if tl is not None else -1
         # StateEstimate objects only for what takes them: the position loop, a logger without row channels
         want_obj = pos_loop is not None or (logger is not None and tl is None)
         # IMU-only events between ticks run as compiled segments (sitl.segment, bit-identical to the
@@ -161,7 +162,7 @@ class ClosedLoop:
                     blk = rows[:n_seg]
                     predict_batch(blk[:, :7])  # [t, gyro, accel] columns of the IMU rows
                     if tl is not None:
-                        tl.imu_added(n_seg)  # the rows are the ImuSample fields in order, logged as they are
+                        tl.k += n_seg  # the rows are the ImuSample fields in order, logged as they are
                     elif logger is not None:
                         for s in imu_samples(blk):
                             logger.log_sample("/sensors/imu", s, s.time_s)
@@ -224,18 +225,20 @@ class ClosedLoop:
                     else:
                         row = chain.step(latest, sp)
                     cmd_us = row[cmd_slice]
-                    thrust_n = row[motor_slice]
                     saturated = row.item(ROW_SATURATED) != 0.0
                 else:
                     cmd_us = self.idle_cmd_us
-                    thrust_n = zero_thrust
                     saturated = False
                 plant.set_command(cmd_us)
-                rec.add(tick, t, plant.state_row(), sp, thrust_n, saturated, cmd_us, armed)
+                rec.add(tick, t, plant.truth_row(), sp, row if armed else None, saturated, armed)
                 if pos_loop is not None:
                     rec.add_position(tick, sp_ref, latest)
                 if tl is not None:
-                    tl.tick(tick, plant, row if armed else None, None if by_row else latest)
+                    if not by_row:
+                        tl.estimate(latest)
+                    if tick + 1 == next_flush:  # the window's messages from the recorder (quadlink.sim.tick_log)
+                        next_flush += tl.flush_ticks
+                        tl.flush()
                 elif logger is not None:
                     if tick % truth_every == 0:
                         logger.log_sample("/truth/state", plant.truth(), t)
@@ -308,17 +311,18 @@ _TOPICS = {
 
 
 class _Recorder:
-    """Preallocated time series at the control rate (per tick: a few item writes and list appends)."""
+    """Preallocated time series at the control rate (per tick: a few item writes and list appends), also what
+    the deferred log (``quadlink.sim.tick_log``) writes each tick's messages from."""
 
-    def __init__(self, n: int, n_rotors: int) -> None:
+    def __init__(self, n: int, n_rotors: int, truth_width: int, chain: ControlChain, idle_cmd_us: np.ndarray) -> None:
         self.n = n
         self.n_rotors = n_rotors
         self.time_s = np.zeros(n)
-        self.truth = np.zeros((n, 12))
+        self.truth = np.zeros((n, truth_width))  # the plant's truth row at each tick (``sitl._kernels.R_*``)
         self.est_rows = np.full((n, ROW_SIZE), np.nan)  # ``Ekf.estimate_row`` rows (other estimators: a few columns)
         self.sps: list[Setpoint] = []  # the setpoint each tick's controller got
-        self.thrusts: list[np.ndarray] = []  # per tick: the control-chain row's thrusts, or the zero vector
-        self.cmds: list[np.ndarray] = []  # per tick: the chain row's commands, or the idle command (not mutated)
+        self.ctrl: list[np.ndarray | None] = []  # each tick's control-chain row (never reused), None before arming
+        self._motor, self._cmd, self._idle = chain.motor_slice, chain.cmd_slice, idle_cmd_us
         self.saturated = np.zeros(n, dtype=bool)
         self.armed = np.zeros(n, dtype=bool)
         self.sp_pos: np.ndarray | None = None  # position scenarios: reference (N, E), estimate (N, E)
@@ -341,14 +345,13 @@ class _Recorder:
         self.sp_pos[i] = sp.pos_ned_m[:2]
         self.est_pos[i] = est.pos_ned_m[:2]
 
-    def add(self, i, t, state, sp: Setpoint, thrust_n, saturated: bool, cmd_us, armed):
-        """Row ``i``: ``state`` the 12-state truth (copied); ``thrust_n``/``cmd_us`` kept by reference (chain rows
-        are never reused, the idle and zero vectors never mutated)."""
+    def add(self, i: int, t: float, truth_row: np.ndarray, sp: Setpoint, ctrl_row: np.ndarray | None,
+            saturated: bool, armed: bool) -> None:
+        """Tick ``i``: the plant's truth row (copied), the setpoint and control-chain row (kept by reference)."""
         self.time_s[i] = t
-        self.truth[i] = state
+        self.truth[i] = truth_row
         self.sps.append(sp)
-        self.thrusts.append(thrust_n)
-        self.cmds.append(cmd_us)
+        self.ctrl.append(ctrl_row)
         if saturated:
             self.saturated[i] = True
         if armed:
@@ -361,15 +364,20 @@ class _Recorder:
         n = self.n
         k = self.n_rotors
         sps = self.sps[:n]
+        thrust, cmd = np.zeros((n, k)), np.tile(self._idle, (n, 1)).astype(float)
+        on = [i for i, r in enumerate(self.ctrl[:n]) if r is not None]
+        if on:
+            rows = np.array([self.ctrl[i] for i in on])
+            thrust[on], cmd[on] = rows[:, self._motor], rows[:, self._cmd]
         return {
             "time_s": self.time_s[:n],
-            "truth_state": self.truth[:n],
+            "truth_state": self.truth[:n, _R_X:_R_X + 12],
             "est_euler_rad": self.est_rows[:n, ROW_EULER:ROW_EULER + 3],
             "est_pd_m": self.est_rows[:n, _PD],
             "est_vd_m_s": self.est_rows[:n, _VD],
             "setpoint": np.array([(s.pd_m, s.roll_rad, s.pitch_rad, s.yaw_rad) for s in sps], float).reshape(-1, 4),
-            "thrust_n": np.array(self.thrusts[:n], dtype=float).reshape(-1, k),
-            "cmd_us": np.array(self.cmds[:n], dtype=float).reshape(-1, k),
+            "thrust_n": thrust,
+            "cmd_us": cmd,
             "saturated": self.saturated[:n],
             "armed": self.armed[:n],
             "nis_range": self.est_rows[:n, _NIS_RANGE],
