@@ -919,6 +919,12 @@ class McapLogger:
             self._row_writers.append(rw)
         return rw
 
+    def window_writer(self, config: dict[str, Any]) -> Any:
+        """``write(window)`` for the closed loop's deferred log (``quadlink.log.window.WindowWriter``)."""
+        from quadlink.log.window import WindowWriter
+
+        return WindowWriter(self, **config).write
+
     def mavlink_channel(self, link: str, direction: str) -> _Chan:
         """The raw-frame channel ``/mavlink/<link>/<in|out>``."""
         if direction not in ("in", "out"):

@@ -138,7 +138,7 @@ class ClosedLoop:
         by_row = hasattr(est, "estimate_row")
         estimate_row = est.estimate_row if by_row else None
         tl = None  # a logger with row channels: deferred batches (quadlink.sim.tick_log); else one call a message
-        if logger is not None and hasattr(logger, "row_writer"):
+        if logger is not None and hasattr(logger, "window_writer"):
             tl = TickLog(logger, rec, self.airframe.n_rotors, estimate_rows=by_row, truth_every=truth_every,
                          idle_cmd_us=self.idle_cmd_us, cmd_slice=cmd_slice, motor_slice=motor_slice,
                          flush_ticks=flush_ticks_for(self.control_hz, realtime))

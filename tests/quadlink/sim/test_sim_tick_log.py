@@ -19,13 +19,13 @@ from sitl.airframe import load_airframe
 
 
 class _JsonOnly:
-    """The same logger without row channels: the loop falls back to one ``log_sample`` call per message."""
+    """The same logger without the deferred window path: the loop falls back to one ``log_sample`` per message."""
 
     def __init__(self, lg: McapLogger) -> None:
         self._lg = lg
 
     def __getattr__(self, name: str):
-        if name == "row_writer":
+        if name == "window_writer":
             raise AttributeError(name)
         return getattr(self._lg, name)
 

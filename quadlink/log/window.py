@@ -1,0 +1,119 @@
+"""``WindowWriter``: a window of the closed loop's messages (``quadlink.sim.tick_log``) written to a logger.
+
+A window holds, as arrays, everything a stretch of ticks logs: the IMU rows, the other sensors' rows, JSON
+samples (motion capture), the ticks' times, armed flags, estimate rows, truth rows, setpoint rows and the
+armed ticks' control-chain rows. ``WindowWriter(logger, ...).write(window)`` puts them in call order — sorted
+by (log time [ns], rank at one instant, arrival), numbered from ``take_sequences`` — and writes one
+``RowWriter.extend`` per topic plus the ``/tf`` and JSON messages. It runs next to the loop (``McapLogger``) or
+in the writer process (``quadlink.log.procwriter``: the window is pickled there, the loop keeps only the
+taking), with the same result.
+
+Ranks at one instant (the per-call loop's order): the IMU sample, the other sensors in ``SENSOR_NAMES`` order
+(one ``SensorSuite.poll``), motion capture (logged at its delivery time), then the tick's truth, ``/tf``,
+estimate, setpoint, wrench, thrusts and command.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from quadlink.log.sample_rows import SENSOR_ROW_TOPICS, sample_row_schema, truth_row_index
+
+RANK = {"/sensors/imu": 0, "/sensors/range": 1, "/sensors/baro": 2, "/sensors/mag": 3, "/sensors/gps": 4}
+R_OTHER = 5  # JSON samples (motion capture): after the suite's sensors
+R_TRUTH, R_TF, R_EST, R_SP, R_W, R_THR, R_CMD = range(10, 17)  # a control tick's messages
+_ROW_SATURATED = 4  # quadlink.control.chain.ROW_SATURATED (the chain row: thrust, torque[3], saturated, ...)
+
+
+def t_ns(t: np.ndarray) -> np.ndarray:
+    """Log times [s] -> [ns] as the writer rounds them."""
+    return np.where(t > 0, np.floor(t * 1e9 + 0.5), 0.0).astype(np.int64)
+
+
+class WindowWriter:
+    """The row channels of the closed loop on ``logger`` and ``write(window)`` (module doc).
+
+    ``estimate_rows``: estimates come as rows (``Ekf.estimate_row``), else as JSON objects; ``idle_cmd_us`` the
+    command before arming; ``cmd_slice``/``motor_slice`` where the chain row holds commands and thrusts."""
+
+    def __init__(self, logger: Any, *, n_rotors: int, estimate_rows: bool, idle_cmd_us: Any, cmd_slice: slice,
+                 motor_slice: slice) -> None:
+        n = n_rotors
+        rw = logger.row_writer
+        self.logger = logger
+        self.n = n
+        self._rw_est = rw("/estimate/state", sample_row_schema("/estimate/state", n)) if estimate_rows else None
+        self._rw_imu = rw("/sensors/imu", sample_row_schema("/sensors/imu", n))
+        self._rw_sp = rw("/control/setpoint", sample_row_schema("/control/setpoint", n))
+        self._rw_w = rw("/control/wrench", sample_row_schema("/control/wrench", n))
+        self._rw_thr = rw("/motors/thrust", sample_row_schema("/motors/thrust", n))
+        self._rw_cmd = rw("/motors/command", sample_row_schema("/motors/command", n))
+        self._rw_truth = rw("/truth/state", sample_row_schema("/truth/state", n))
+        self._rw_sens = {tp: rw(tp, sample_row_schema(tp, n)) for tp in SENSOR_ROW_TOPICS}
+        self._tidx = truth_row_index(n)
+        self._idle = np.asarray(idle_cmd_us, dtype=float)
+        self._cmd_slice = cmd_slice
+        self._motor_slice = motor_slice
+
+    def write(self, w: dict[str, Any]) -> None:
+        """Write window ``w``: ``imu`` (k, 15), ``sens`` [(topic, rows)], ``samples`` [(topic, sample, log time)],
+        ``est_objs`` [estimate], ``t`` (nt,) tick times, ``armed`` (nt,), ``est_rows`` (nt, 72) or None,
+        ``truth_j`` (m,) ticks of the window with a truth row and ``truth`` (m, width) those rows, ``sp``
+        (nt, 11), ``ctrl`` (armed ticks, chain row width)."""
+        lg = self.logger
+        imu, sens, samples, est_objs = w["imu"], w["sens"], w["samples"], w["est_objs"]
+        t_tick, armed, j = w["t"], w["armed"], w["truth_j"]
+        nt = len(t_tick)
+        tk = t_ns(t_tick)
+        t_truth = t_tick[j]
+        tf_mask = np.array(lg.tf_select(t_truth.tolist()), dtype=bool)  # the logger's /tf rate limit, in order
+        est_on = w["est_rows"] is not None or bool(est_objs)
+        groups: list[tuple[np.ndarray, int]] = [
+            (t_ns(imu[:, 0]), RANK["/sensors/imu"]), *((t_ns(r[:, 0]), RANK[tp]) for tp, r in sens),
+            (t_ns(np.array([t for _tp, _s, t in samples], dtype=float)), R_OTHER),
+            (tk[j], R_TRUTH), (tk[j[tf_mask]], R_TF), (tk if est_on else tk[:0], R_EST),
+            (tk, R_SP), (tk[armed], R_W), (tk[armed], R_THR), (tk, R_CMD)]
+        t_all = np.concatenate([g for g, _r in groups])
+        if not len(t_all):
+            return
+        r_all = np.concatenate([np.full(len(g), r, dtype=np.int64) for g, r in groups])
+        order = np.lexsort((np.arange(len(t_all)), r_all, t_all))  # time, then rank, then arrival
+        rank = np.empty(len(t_all), dtype=np.int64)
+        rank[order] = np.arange(len(t_all))
+        seq = lg.take_sequences(len(t_all)) + rank
+        s_imu, *rest = np.split(seq, np.cumsum([len(g) for g, _r in groups])[:-1])
+        s_sens, (s_samp, s_truth, s_tf, s_est, s_sp, s_w, s_thr, s_cmd) = rest[:len(sens)], rest[len(sens):]
+
+        if len(imu):
+            self._rw_imu.extend(imu[:, 0], imu, s_imu)
+        for (tp, rows), sq in zip(sens, s_sens, strict=True):
+            self._rw_sens[tp].extend(rows[:, 0], rows, sq)
+        for (topic, s, t), sq in zip(samples, s_samp.tolist(), strict=True):
+            lg.log_sample(topic, s, t, sq)
+        if len(j):
+            tr = w["truth"][:, self._tidx]
+            tr[:, 0] = t_truth  # the plant clock at the tick
+            self._rw_truth.extend(t_truth, tr, s_truth)
+            lg.log_tf_many(t_truth[tf_mask], tr[tf_mask, 1:4], tr[tf_mask, 13:17], s_tf)  # p_ned, q_wxyz
+        if w["est_rows"] is not None and self._rw_est is not None:
+            self._rw_est.extend(t_tick, w["est_rows"], s_est)
+        else:
+            for obj, t, sq in zip(est_objs, t_tick.tolist(), s_est.tolist(), strict=True):
+                lg.log_sample("/estimate/state", obj, t, sq)
+        if nt:
+            self._rw_sp.extend(t_tick, w["sp"], s_sp)
+            t_est = w["t_est"]  # the estimate's time stamps the controller outputs
+            cmd = np.empty((nt, self.n + 1))
+            cmd[:, 0] = np.where(armed, t_est, t_tick)  # idle commands are stamped with the tick time
+            cmd[:, 1:] = self._idle
+            ctrl = w["ctrl"]
+            if len(ctrl):
+                ta = t_tick[armed]
+                te = t_est[armed][:, None]
+                self._rw_w.extend(ta, np.hstack([te, ctrl[:, 0:4]]), s_w)  # ROW_THRUST, ROW_TORQUE
+                sat = ctrl[:, _ROW_SATURATED:_ROW_SATURATED + 1]
+                self._rw_thr.extend(ta, np.hstack([te, ctrl[:, self._motor_slice], sat]), s_thr)
+                cmd[armed, 1:] = ctrl[:, self._cmd_slice]
+            self._rw_cmd.extend(t_tick, cmd, s_cmd)
