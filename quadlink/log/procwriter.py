@@ -1,18 +1,24 @@
-"""``ProcessLogger``: the ``McapLogger`` run in a writer process, so JSON encoding leaves the hot loop.
+"""``ProcessLogger``: the ``McapLogger`` run in a writer process, so encoding and writing leave the hot loop.
 
-The closed loop logs ~2,000 messages per simulated second; JSON encoding + framing cost ~5-8 µs each,
-20-40 % of the loop. Here the loop's ``log_sample`` is a list append (~0.7 µs); every ``batch`` messages the
-batch is packed into columns (one ``operator.attrgetter`` call per sample, float fields and float
-arrays as raw float64 bytes, everything else pickled per column) and written to a pipe. The child
-rebuilds the very same sample dataclasses and feeds an ordinary ``McapLogger`` in the original call
-order, so the file is byte-for-byte the one the in-process logger writes (except wall-clock metadata).
-Packing costs the loop ~3-4 µs per message (half the in-process cost); the writer adds ~10 µs per message
-and ~0.25 s of start-up on another core, so wall time drops only when a core is free.
+Two kinds of traffic go through one pipe, in call order:
+
+* the closed loop's windows (``window_writer``, from ``quadlink.sim.tick_log``): a few seconds of IMU, sensor,
+  estimate, setpoint, control and truth rows as arrays, pickled whole; the child writes them with
+  ``McapLogger.window_writer`` — ranking, CDR encoding, compression, the file — on the other core;
+* single samples (``log_sample``: a list append in the loop), packed every ``batch`` messages into columns
+  (one ``operator.attrgetter`` call per sample, float fields and float arrays as raw float64 bytes,
+  everything else pickled per column); the child rebuilds the very same sample dataclasses and feeds an
+  ordinary ``McapLogger`` in the original call order.
+
+The file is the one the in-process logger writes (except wall-clock metadata). A sender thread writes the
+pipe, so the loop does not wait for a child that is starting (~0.3 s of imports) or busy, up to ``_QUEUE``
+messages ahead.
 
 Crash safety: the child (own session, ignoring SIGINT/SIGTERM) finishes the file when the pipe closes —
-on ``close()``, or when the parent dies (even by SIGKILL: the kernel closes the pipe).
-The writer is a fresh interpreter (``subprocess``), started without waiting for it (~0.3 s of imports
-on the other core); its errors are raised by ``close()``; if it dies, the loop goes on and drops.
+on ``close()``, or when the parent dies (even by SIGKILL: the kernel closes the pipe). A SIGKILL loses what
+the sender thread had not written yet: normally nothing, at most ``_QUEUE`` messages (``sync()`` waits).
+The writer is a fresh interpreter (``subprocess``), started without waiting for it; its errors are raised
+by ``close()``; if it dies, the loop goes on and drops.
 """
 
 from __future__ import annotations
@@ -22,10 +28,12 @@ import json
 import operator
 import os
 import pickle
+import queue
 import signal
 import struct
 import subprocess
 import sys
+import threading
 import traceback
 from pathlib import Path
 from typing import Any
@@ -35,6 +43,7 @@ import numpy as np
 from quadlink.log.writer import LoggerError, McapLogger, snapshot_for
 
 _LEN = struct.Struct("<Q")
+_QUEUE = 8  # messages the sender thread may be behind before the loop waits (a window: 4 simulated s, ~1 MB)
 _F, _A, _P, _J = 0, 1, 2, 3  # column kinds: float scalars, float64 1-D arrays of one length, pickle, JSON
 
 try:
@@ -151,6 +160,7 @@ def _main(rfd: int, wfd: int) -> int:
         _write_all(wfd, pickle.dumps(("error", 0, [], f"{type(exc).__name__}: {exc}")))
         return 1
     topics: dict[int, tuple[str, type | None]] = {}
+    writers: dict[int, Any] = {}
     err = None
     try:
         while True:
@@ -179,6 +189,12 @@ def _main(rfd: int, wfd: int) -> int:
                 for idx, t in zip(np.frombuffer(order, dtype=np.uint16).tolist(),
                                   np.frombuffer(times, dtype=np.float64).tolist(), strict=True):
                     log(topics[idx][0], nxt[idx](), t)
+            elif kind == "window":  # a window of the closed loop's deferred log (quadlink.sim.tick_log)
+                _, key, config, window = msg
+                write = writers.get(key)
+                if write is None:
+                    write = writers[key] = lg.window_writer(config)
+                write(window)
             elif kind == "call":
                 _, name, args, kwargs = msg
                 getattr(lg, name)(*args, **kwargs)
@@ -207,8 +223,10 @@ class ProcessLogger:
             raise LoggerError(f"cannot write {self.path}: {exc.strerror}") from None
         r1, w1 = os.pipe()  # parent -> child
         r2, w2 = os.pipe()  # child -> parent (final counts)
-        code = ("import sys, json; sys.path[:0] = json.loads(sys.argv[3]); "
-                "from quadlink.log.procwriter import _main; sys.exit(_main(int(sys.argv[1]), int(sys.argv[2])))")
+        # os._exit once the file is finished and reported: the interpreter's teardown (~20 ms) is not waited for
+        code = ("import os, sys, json; sys.path[:0] = json.loads(sys.argv[3]); "
+                "from quadlink.log.procwriter import _main; rc = _main(int(sys.argv[1]), int(sys.argv[2])); "
+                "sys.stdout.flush(); sys.stderr.flush(); os._exit(rc)")
         try:
             # a fresh interpreter, not a fork: a forked parent pays a copy-on-write fault per touched page;
             # its own session: a Ctrl-C on the terminal reaches the parent, which then closes the pipe
@@ -239,7 +257,12 @@ class ProcessLogger:
         self._n = 0
         self._next_idx = 0
         self._final: tuple[int, list[str]] | None = None
+        self._n_windows = 0
+        self._close_hooks: list[Any] = []
         kw.setdefault("batch", 512)
+        self._outq: queue.Queue = queue.Queue(maxsize=_QUEUE)
+        self._sender = threading.Thread(target=self._send_loop, name="log-pipe", daemon=True)
+        self._sender.start()
         self._send(("open", str(self.path), kw))
 
     # ------------------------------------------------------------------ hot path
@@ -303,15 +326,16 @@ class ProcessLogger:
                     packed))
 
     def _send(self, msg: tuple) -> None:
+        """Pickle ``msg`` here (the order of calls is the order of messages) and queue it for the sender thread,
+        which writes the pipe: the loop never waits for a writer process that is starting or busy (up to
+        ``_QUEUE`` messages ahead; then it waits)."""
         if self._error is not None:
             self._dropped += len(msg[2]) // 2 if msg[0] == "batch" else 0
             return
-        data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
         self._in_write = True
         try:
-            _write_all(self._w, _LEN.pack(len(data)) + data)
-        except OSError as exc:  # the writer died: never crash the running loop; close() raises
-            self._error = f"writer process for {self.path} died ({exc})"
+            data = pickle.dumps(msg, protocol=pickle.HIGHEST_PROTOCOL)
+            self._outq.put(data)
         finally:
             self._in_write = False
         if self._pending_signal:
@@ -321,11 +345,57 @@ class ProcessLogger:
 
             _raise_for(signum)
 
+    def _send_loop(self) -> None:
+        """The sender thread: length-prefixed messages to the pipe (os.write releases the GIL)."""
+        while True:
+            data = self._outq.get()
+            try:
+                if data is None:
+                    return
+                if self._error is not None:
+                    continue
+                _write_all(self._w, _LEN.pack(len(data)))
+                _write_all(self._w, data)
+            except OSError as exc:  # the writer died: never crash the running loop; close() raises
+                self._error = f"writer process for {self.path} died ({exc})"
+            finally:
+                self._outq.task_done()
+
+    def sync(self) -> None:
+        """Wait until everything logged so far is in the pipe (from there a SIGKILL of this process loses
+        nothing: the writer finishes the file on EOF)."""
+        self._send_batch()
+        self._outq.join()
+
     def _call(self, name: str, *args: Any, **kwargs: Any) -> None:
         if self._closed:
             return
         self._send_batch()
         self._send(("call", name, args, kwargs))
+
+    # ------------------------------------------------------------------ the closed loop's windows
+    def window_writer(self, config: dict[str, Any]) -> Any:
+        """``write(window)``: the window is pickled to the writer process, which writes it with
+        ``McapLogger.window_writer(config)`` — ranking, encoding, compression and the file on the other core."""
+        key = self._n_windows
+        self._n_windows += 1
+
+        def write(window: dict[str, Any]) -> None:
+            if self._closed:
+                self._dropped += 1
+                return
+            self._send_batch()  # JSON samples queued before the window keep their place
+            self._send(("window", key, config, window))
+
+        return write
+
+    def add_close_hook(self, fn: Any) -> None:
+        """``fn()`` runs first in ``close()`` (a deferred producer's last window)."""
+        self._close_hooks.append(fn)
+
+    def remove_close_hook(self, fn: Any) -> None:
+        if fn in self._close_hooks:
+            self._close_hooks.remove(fn)
 
     # ------------------------------------------------------------------ rest of the McapLogger API
     def log_event(self, event: Any, log_time_s: float | None = None) -> None:
@@ -379,9 +449,17 @@ class ProcessLogger:
         """Send the last batch, let the child finish the file (summary, fsync) and wait for it."""
         if self._closed:
             return
+        hooks, self._close_hooks = self._close_hooks, []
+        for fn in hooks:  # a deferred producer's pending window
+            try:
+                fn()
+            except Exception as exc:  # noqa: BLE001 - the file must still be finished
+                self._error = self._error or f"a deferred producer failed at close: {exc!r}"
         self._send_batch()
         self._send(("close",))
         self._closed = True
+        self._outq.put(None)
+        self._sender.join()
         os.close(self._w)
         self._w = -1
         final = self._recv()

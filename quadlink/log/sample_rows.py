@@ -16,10 +16,15 @@ from typing import Any
 import numpy as np
 
 from quadlink.log.rows import RowSchema
-from sitl.sensors.rangefinder import RANGE_STATUS
 
 RANGE_ROW_TYPE = "quadlink_msgs/msg/RangeSample"
-_RANGE_CODE = {name: i for i, name in enumerate(RANGE_STATUS)}
+
+
+def _range_status() -> tuple[str, ...]:
+    """``sitl.sensors.rangefinder.RANGE_STATUS`` (imported when needed: the writer process does without sitl)."""
+    from sitl.sensors.rangefinder import RANGE_STATUS
+
+    return RANGE_STATUS
 
 # topic -> (ROS 2 type name, fields as (name, ros2 type, count); "n" = one per rotor)
 _LAYOUTS: dict[str, tuple[str, tuple[tuple[str, str, int | str], ...]]] = {
@@ -74,7 +79,7 @@ def sensor_rows(topic: str, samples: list[Any]) -> np.ndarray:
         vals = [(s.time_s, s.lat_deg, s.lon_deg, s.alt_m, *s.vel_ned_m_s.tolist(), s.fix_type, s.eph_m, s.epv_m,
                  s.satellites, *_vec(s.truth_pos_ned_m), *_vec(s.truth_vel_ned_m_s)) for s in samples]
     elif topic == "/sensors/range":
-        code = _RANGE_CODE
+        code = {name: i for i, name in enumerate(_range_status())}
         vals = [(s.time_s, s.range_m, s.valid, code.get(s.status, 255), s.min_range_m, s.max_range_m,
                  s.truth_range_m, s.truth_outlier) for s in samples]
     else:
@@ -85,8 +90,9 @@ def sensor_rows(topic: str, samples: list[Any]) -> np.ndarray:
 def range_dict_from_row(d: dict) -> dict:
     """A decoded range row as the JSON ``RangeSample`` message (``status_code`` back to ``status``)."""
     code = d.pop("status_code")
+    names = _range_status()
     out = {"time_s": d["time_s"], "range_m": d["range_m"], "valid": d["valid"],
-           "status": RANGE_STATUS[code] if code < len(RANGE_STATUS) else f"code {code}"}
+           "status": names[code] if code < len(names) else f"code {code}"}
     out.update(d)
     return out
 ROW_TOPICS = (*_LAYOUTS, "/estimate/state")

@@ -4,7 +4,7 @@ Records in the ``quadlink`` metadata: airframe name, estimator/controller names 
 configurations (the gains, as JSON), control and physics rates, seed, scenario and its arm time, the
 command line and versions; attaches the airframe TOML (``airframe.toml``) and its motor model
 (``motor_model.json``). Installs the SIGINT/SIGTERM handlers that finish the file. Optionally writes from a
-separate process (``use_process_writer``).
+separate process (``use_process_writer``: the default on 2+ cores).
 """
 
 from __future__ import annotations
@@ -72,12 +72,16 @@ def sim_metadata(airframe: Any, args: Any) -> tuple[dict[str, Any], dict[str, by
 
 
 def use_process_writer() -> bool:
-    """Default of ``open_sim_logger(process=None)``: the writer process only with ``QUADLINK_LOG_PROCESS=1``.
+    """Default of ``open_sim_logger(process=None)``: the writer process on a machine with 2+ cores
+    (``QUADLINK_LOG_PROCESS=0`` writes in process, ``=1`` always in a process).
 
-    Off by default: the writer process takes every topic as a JSON sample (it has no row channels), which
-    costs the loop more than the in-process row batches of ``quadlink.sim.tick_log`` (scripts/bench_log.py:
-    ~170 % against ~25 % of a 60x-real-time loop); it remains for loggers that must not share the process."""
-    return os.environ.get("QUADLINK_LOG_PROCESS", "").strip() == "1"
+    The closed loop then only takes its windows (``quadlink.sim.tick_log``) and pickles them to the writer,
+    which ranks, encodes, compresses and writes them on the other core: +7-8 % on a 60x-real-time loop
+    against +15 % writing in process (scripts/bench_log.py). It helps only when a core is free."""
+    v = os.environ.get("QUADLINK_LOG_PROCESS", "").strip()
+    if v in ("0", "1"):
+        return v == "1"
+    return (os.cpu_count() or 1) >= 2
 
 
 def open_sim_logger(path: str | Path, *, airframe: Any, args: Any, signals: bool = True, process: bool | None = None,
@@ -85,7 +89,7 @@ def open_sim_logger(path: str | Path, *, airframe: Any, args: Any, signals: bool
     """The logger ``quadlink sim --log`` writes to (signal handlers installed when ``signals``).
 
     ``process`` (default ``use_process_writer()``): encode and write in a writer process
-    (``quadlink.log.procwriter``; same file), leaving a list append + column packing in the closed loop.
+    (``quadlink.log.procwriter``; the same file).
     """
     meta, atts = sim_metadata(airframe, args)
     # no fsync for a simulation's log: a SIGKILL leaves the page cache (what the periodic flush wrote) intact,

@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from quadlink.log.sample_rows import SENSOR_ROW_TOPICS, sample_row_schema, truth_row_index
+from quadlink.log.rows import RowSchema
+from quadlink.log.sample_rows import ESTIMATE_ROW_TYPE, SENSOR_ROW_TOPICS, sample_row_schema, truth_row_index
 
 RANK = {"/sensors/imu": 0, "/sensors/range": 1, "/sensors/baro": 2, "/sensors/mag": 3, "/sensors/gps": 4}
 R_OTHER = 5  # JSON samples (motion capture): after the suite's sensors
@@ -39,12 +40,17 @@ class WindowWriter:
     command before arming; ``cmd_slice``/``motor_slice`` where the chain row holds commands and thrusts."""
 
     def __init__(self, logger: Any, *, n_rotors: int, estimate_rows: bool, idle_cmd_us: Any, cmd_slice: slice,
-                 motor_slice: slice) -> None:
+                 motor_slice: slice, estimate_fields: list[str] | None = None,
+                 truth_index: list[int] | None = None) -> None:
         n = n_rotors
         rw = logger.row_writer
         self.logger = logger
         self.n = n
-        self._rw_est = rw("/estimate/state", sample_row_schema("/estimate/state", n)) if estimate_rows else None
+        # the estimate row's field names and the truth row's columns can come with the configuration, so the
+        # writer process need not import the estimator (numba kernels) or the plant
+        est_schema = (RowSchema(ESTIMATE_ROW_TYPE, [(f, "float64", 1) for f in estimate_fields])
+                      if estimate_fields is not None else sample_row_schema("/estimate/state", n))
+        self._rw_est = rw("/estimate/state", est_schema) if estimate_rows else None
         self._rw_imu = rw("/sensors/imu", sample_row_schema("/sensors/imu", n))
         self._rw_sp = rw("/control/setpoint", sample_row_schema("/control/setpoint", n))
         self._rw_w = rw("/control/wrench", sample_row_schema("/control/wrench", n))
@@ -52,7 +58,7 @@ class WindowWriter:
         self._rw_cmd = rw("/motors/command", sample_row_schema("/motors/command", n))
         self._rw_truth = rw("/truth/state", sample_row_schema("/truth/state", n))
         self._rw_sens = {tp: rw(tp, sample_row_schema(tp, n)) for tp in SENSOR_ROW_TOPICS}
-        self._tidx = truth_row_index(n)
+        self._tidx = np.asarray(truth_index, dtype=np.intp) if truth_index is not None else truth_row_index(n)
         self._idle = np.asarray(idle_cmd_us, dtype=float)
         self._cmd_slice = cmd_slice
         self._motor_slice = motor_slice

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from quadlink.log.sample_rows import SENSOR_ROW_TOPICS, sensor_rows
+from quadlink.log.sample_rows import SENSOR_ROW_TOPICS, sensor_rows, truth_row_index
 from quadlink.samples import ImuSample
 from sitl.segment import IMU_ROW_WIDTH, imu_row
 
@@ -48,10 +48,13 @@ class TickLog:
                  imu_capacity: int | None = None) -> None:
         self.logger = logger
         self.rec = rec
+        from quadlink.estimation.estimate_row import ROW_NAMES
+
         self._write = logger.window_writer({
             "n_rotors": int(n_rotors), "estimate_rows": bool(estimate_rows),
             "idle_cmd_us": np.asarray(idle_cmd_us, dtype=float).tolist(), "cmd_slice": cmd_slice,
-            "motor_slice": motor_slice})
+            "motor_slice": motor_slice, "estimate_fields": list(ROW_NAMES),
+            "truth_index": truth_row_index(n_rotors).tolist()})
         self._estimate_rows = bool(estimate_rows)
         self.truth_every = max(1, int(truth_every))
         self.flush_ticks = max(1, int(flush_ticks))
@@ -123,9 +126,10 @@ class TickLog:
             return None
         j = np.arange((-i0) % self.truth_every, nt, self.truth_every)  # ticks with i % truth_every == 0
         ctrl = [r for r in rec.ctrl[i0:i1] if r is not None]
-        w = {"imu": self.imu_buf[:k].copy(), "sens": sens, "samples": self._samples, "est_objs": self._est_objs,
-             "t": rec.time_s[i0:i1].copy(), "armed": rec.armed[i0:i1].copy(), "t_est": rec.est_rows[i0:i1, 0].copy(),
-             "est_rows": rec.est_rows[i0:i1].copy() if self._estimate_rows else None,
+        # views: the writer is done with them before the loop goes on (it writes or pickles them at once)
+        w = {"imu": self.imu_buf[:k], "sens": sens, "samples": self._samples, "est_objs": self._est_objs,
+             "t": rec.time_s[i0:i1], "armed": rec.armed[i0:i1], "t_est": rec.est_rows[i0:i1, 0],
+             "est_rows": rec.est_rows[i0:i1] if self._estimate_rows else None,
              "truth_j": j, "truth": rec.truth[i0:i1][j], "sp": self._setpoint_rows(i0, i1),
              "ctrl": np.array(ctrl) if ctrl else np.zeros((0, 1))}
         self._i0 = i1

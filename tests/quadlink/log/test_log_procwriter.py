@@ -59,15 +59,14 @@ def test_closed_loop_log_identical_to_in_process(tmp_path: Path) -> None:
         lg.close()
         out[proc] = ([(tp, t, _json_shape(m)) for tp, t, m in read_log(p, order="call")], lg.message_count,
                      sorted(lg.topics))
-    # same topics, times, contents, in the same call order (in process the high-rate topics are CDR rows,
-    # written in blocks; the writer process has no row channels and writes them as JSON)
+    # same topics, times, contents, in the same call order (both write the loop's windows as CDR rows: in
+    # process, or pickled to the writer process)
     assert _same(out[False][0], out[True][0])
     assert out[False][1] == out[True][1] == len(out[True][0])
     assert out[False][2] == out[True][2]
-    json_only = tmp_path / "run_True.mcap"  # no row channels: "auto" is the file order
-    assert list(read_log(json_only, order="auto")) == list(read_log(json_only))
     rep = R.replay_log(tmp_path / "run_True.mcap")
     assert rep.ok and rep.topics["/motors/command"].compared > 300
+    assert rep.input_source.endswith("(rows)")  # a row log: the bulk replay
 
 
 def _feed(lg) -> None:
@@ -120,6 +119,7 @@ def test_killed_parent_leaves_a_finished_file(tmp_path: Path) -> None:
         lg = ProcessLogger({str(p)!r}, metadata={{}}, batch=100)
         for k in range(1000):
             lg.log_sample("/sensors/imu", qs.ImuSample(k * 0.002, np.zeros(3), np.ones(3)), k * 0.002)
+        lg.sync()  # everything in the pipe (the sender thread has written it)
         os.kill(os.getpid(), signal.SIGKILL)
     """)
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -134,7 +134,7 @@ def test_killed_parent_leaves_a_finished_file(tmp_path: Path) -> None:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.1)
-    assert len(msgs) == 1000  # every full batch sent before the kill
+    assert len(msgs) == 1000  # everything in the pipe before the kill
 
 
 def test_fast_decoder_matches_generic(tmp_path: Path) -> None:

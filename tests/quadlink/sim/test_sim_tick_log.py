@@ -1,5 +1,5 @@
-"""The closed loop's deferred row log (quadlink.sim.tick_log) holds the same messages, in the same call order,
-as logging every message through ``log_sample`` at the moment it happens."""
+"""The closed loop's deferred row log (quadlink.sim.tick_log, written in process or by the writer process) holds
+the same messages, in the same call order, as logging every message through ``log_sample`` when it happens."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import time
 
 import pytest
 
+from quadlink.log.procwriter import ProcessLogger
 from quadlink.log.reader import read_log
 from quadlink.log.writer import McapLogger
 from quadlink.sim.runner import ClosedLoop
@@ -48,17 +49,22 @@ def _messages(path):
     return [(tp, t, m) for tp, t, m in read_log(path, order="call") if tp != "/log"]
 
 
-@pytest.mark.parametrize(("scenario", "controller", "duration_s"), [
-    ("sensor-faults", "lqr", 3.0),  # range dropouts and outliers, IMU spikes
-    ("position-hold-gps", "pid", 2.5),  # GPS, the position loop
-    ("position-hold", "lqr", 2.5),  # motion capture (logged at its delivery time, JSON)
+@pytest.mark.parametrize(("scenario", "controller", "duration_s", "writer"), [
+    ("sensor-faults", "lqr", 3.0, "inproc"),  # range dropouts and outliers, IMU spikes
+    ("position-hold-gps", "pid", 2.5, "inproc"),  # GPS, the position loop
+    ("position-hold", "lqr", 2.5, "inproc"),  # motion capture (logged at its delivery time, JSON)
+    ("sensor-faults", "pd", 9.0, "process"),  # the windows written by the writer process (three windows)
+    ("position-hold", "lqr", 2.5, "process"),
 ])
-def test_deferred_rows_equal_per_call_log(tmp_path, scenario, controller, duration_s):
+def test_deferred_rows_equal_per_call_log(tmp_path, scenario, controller, duration_s, writer):
     af = load_airframe()
     logs = {}
     for mode in ("rows", "per_call"):
         path = tmp_path / f"{mode}.mcap"
-        lg = McapLogger(path, metadata={"test": mode})
+        if mode == "rows" and writer == "process":
+            lg = ProcessLogger(path, metadata={"test": mode})
+        else:
+            lg = McapLogger(path, metadata={"test": mode})
         logger = lg if mode == "rows" else _JsonOnly(lg)
         ClosedLoop(af, make_scenario(scenario), seed=2, controller=controller, logger=logger).run(duration_s)
         lg.close()
