@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from ctrl_airframes import AF_HEXA, AF_PLUS, AF_X
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -31,25 +32,8 @@ from quadlink.control.chain import (
     S_MIX_SAT,
 )
 from quadlink.samples import EscCommand, MotorThrusts, Setpoint, StateEstimate, Wrench
-from sitl.airframe import airframe_from_dict, load_airframe
 
-AF_X = load_airframe("quad_x_450")
-AF_PLUS = load_airframe("quad_plus")
 CONTROLLERS = ("lqr", "pd", "pid")
-
-
-def _hexa():
-    motor = dict(AF_X.motor.to_dict())
-    rotors = []
-    for i in range(6):
-        a = math.radians(30 + 60 * i)
-        rotors.append({"position_frd_m": [0.25 * math.cos(a), 0.25 * math.sin(a), 0.0],
-                       "spin": "ccw" if i % 2 == 0 else "cw", "thrust_scale": 1.0 if i != 2 else 0.9})
-    return airframe_from_dict({"name": "hexa", "body": {"mass_kg": 1.5, "inertia_kg_m2": [0.02, 0.02, 0.035]},
-                               "motor": motor, "rotor": rotors})
-
-
-AF_HEXA = _hexa()
 
 
 def bits_equal(a, b) -> bool:
