@@ -40,6 +40,20 @@ _NAME_RE = re.compile(r"^[a-z][a-z0-9_]*/msg/[A-Z][A-Za-z0-9]*$")
 _LINE_RE = re.compile(r"^([a-z0-9]+)(?:\[(\d+)\])?\s+([A-Za-z_][A-Za-z0-9_]*)(?:\s+(\S.*))?$")
 
 
+def _packed(prefix: Sequence[tuple[str, str]], prefix_size: int) -> tuple[list[str], list[str], list[int]]:
+    """(names, formats, offsets) of ``prefix`` fields packed back to back; they must take ``prefix_size`` bytes."""
+    names, formats, offs = [], [], []
+    o = 0
+    for n, fmt in prefix:
+        names.append(n)
+        formats.append(fmt)
+        offs.append(o)
+        o += np.dtype(fmt).itemsize
+    if o != prefix_size:
+        raise RowSchemaError(f"prefix fields take {o} bytes, prefix_size is {prefix_size}")
+    return names, formats, offs
+
+
 class RowSchemaError(ValueError):
     """A row schema that cannot be built, or ros2msg text that is not a flat fixed-size message."""
 
@@ -144,15 +158,7 @@ class RowSchema:
     def struct_dtype(self, prefix: Sequence[tuple[str, str]] = (), prefix_size: int = 0) -> np.dtype:
         """Structured dtype of one message (``cdr_header`` + the fields at their CDR offsets), after
         ``prefix`` packed fields of ``prefix_size`` bytes (the writer puts the MCAP record header there)."""
-        names, formats, offs = [], [], []
-        o = 0
-        for n, fmt in prefix:
-            names.append(n)
-            formats.append(fmt)
-            offs.append(o)
-            o += np.dtype(fmt).itemsize
-        if o != prefix_size:
-            raise RowSchemaError(f"prefix fields take {o} bytes, prefix_size is {prefix_size}")
+        names, formats, offs = _packed(prefix, prefix_size)
         names.append("cdr_header")
         formats.append("<u4")
         offs.append(prefix_size)
@@ -166,13 +172,7 @@ class RowSchema:
         """Like ``struct_dtype`` with adjacent float64 fields merged (what ``fill`` writes into)."""
         names = list(self._fill_dtype.names)
         fields = self._fill_dtype.fields
-        pn, pf, po = [], [], []
-        o = 0
-        for n, fmt in prefix:
-            pn.append(n)
-            pf.append(fmt)
-            po.append(o)
-            o += np.dtype(fmt).itemsize
+        pn, pf, po = _packed(prefix, prefix_size)
         return np.dtype({"names": pn + names, "formats": pf + [fields[n][0] for n in names],
                          "offsets": po + [prefix_size + fields[n][1] for n in names],
                          "itemsize": prefix_size + self.size})
