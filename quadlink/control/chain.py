@@ -116,6 +116,12 @@ class ControlChain:
         #: ticks that went through the three ordinary calls (lag compensation, inputs the entry cannot take)
         self.slow_ticks = 0
 
+    def row_layout(self) -> dict[str, Any]:
+        """Where a row holds the wrench, motor thrusts, saturation flag and commands (for readers of the rows
+        that must not import the controller, e.g. the log writer process): slices and a column."""
+        return {"wrench_slice": slice(ROW_THRUST, ROW_TORQUE + 3), "motor_slice": self.motor_slice,
+                "saturated_col": ROW_SATURATED, "cmd_slice": self.cmd_slice}
+
     def reset(self) -> None:
         """``controller.reset()`` (integrators, feed-forward memory, held output, its counters; call on arming).
         The mixer and the inverse keep their state, as they do when only the controller is reset."""

@@ -29,6 +29,7 @@ import numpy as np
 
 from quadlink.log.reader import LogContents, LogError, load_rows_many
 from quadlink.log.sample_rows import RANGE_ROW_TYPE, sample_row_schema
+from quadlink.log.window import control_rows
 from quadlink.samples import BaroSample, GpsSample, MagSample, RangeSample, Setpoint
 from sitl.sensors.rangefinder import RANGE_STATUS
 
@@ -86,7 +87,6 @@ def replay_rows(path: str | Path, *, check: bool, tolerance: float, overrides: d
         return None
     from quadlink.control import ControlChain
     from quadlink.control._construct import fast_constructor
-    from quadlink.control.chain import ROW_SATURATED
     from quadlink.estimation._ekf_kernels import XP, XV
     from quadlink.estimation.estimate_row import ROW_EULER, ROW_HEALTHY, ROW_NAMES, ROW_SIZE, ROW_X
 
@@ -179,14 +179,8 @@ def replay_rows(path: str | Path, *, check: bool, tolerance: float, overrides: d
     wall = time.perf_counter() - wall0
     # the outputs as rows of their topics (idle commands before arming, stamped with the setpoint's time)
     out = np.array(ctrl) if ctrl else np.zeros((0, chain.row_size))
-    te = np.array(ctrl_t)[:, None] if ctrl else np.zeros((0, 1))
-    w_out = np.hstack([te, out[:, 0:4]])
-    thr_out = np.hstack([te, out[:, chain.motor_slice], out[:, ROW_SATURATED:ROW_SATURATED + 1]])
-    cmd_out = np.empty((n_sp, n + 1))
-    cmd_out[:, 0] = np.asarray(sp_vals)[:, 0] if n_sp else 0.0
-    cmd_out[:, 1:] = float(pipe.idle_us)
-    cmd_out[armed_at, 0] = te[:, 0]
-    cmd_out[armed_at, 1:] = out[:, chain.cmd_slice]
+    w_out, thr_out, cmd_out = control_rows(out, np.array(ctrl_t), armed_at, spc["time_s"], np.full(n, pipe.idle_us),
+                                           chain.row_layout())
 
     rep = report_cls(str(path), True, check, tolerance)
     rep.input_source = "/sensors/* (rows)"

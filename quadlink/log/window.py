@@ -25,7 +25,27 @@ from quadlink.log.sample_rows import ESTIMATE_ROW_TYPE, SENSOR_ROW_TOPICS, sampl
 RANK = {"/sensors/imu": 0, "/sensors/range": 1, "/sensors/baro": 2, "/sensors/mag": 3, "/sensors/gps": 4}
 R_OTHER = 5  # JSON samples (motion capture): after the suite's sensors
 R_TRUTH, R_TF, R_EST, R_SP, R_W, R_THR, R_CMD = range(10, 17)  # a control tick's messages
-_ROW_SATURATED = 4  # quadlink.control.chain.ROW_SATURATED (the chain row: thrust, torque[3], saturated, ...)
+
+
+def control_rows(ctrl: np.ndarray, t_est: np.ndarray, armed: np.ndarray, t_idle: np.ndarray, idle_cmd_us: Any,
+                 layout: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``/control/wrench`` and ``/motors/thrust`` rows of the armed ticks, ``/motors/command`` rows of every tick.
+
+    ``ctrl``: the control-chain rows of the armed ticks (``ControlChain.row_layout`` in ``layout``), ``t_est``
+    the time of the estimate each used (the stamp the three stages give their samples), ``armed`` (n,) which
+    ticks, ``t_idle`` (n,) the stamp of an idle command before arming, ``idle_cmd_us`` that command [µs]."""
+    te = np.asarray(t_est, dtype=float).reshape(-1, 1)
+    sat = layout["saturated_col"]
+    w = np.hstack([te, ctrl[:, layout["wrench_slice"]]])
+    thr = np.hstack([te, ctrl[:, layout["motor_slice"]], ctrl[:, sat:sat + 1]])
+    idle = np.asarray(idle_cmd_us, dtype=float)
+    cmd = np.empty((len(armed), len(idle) + 1))
+    cmd[:, 0] = t_idle
+    cmd[:, 1:] = idle
+    if len(ctrl):
+        cmd[armed, 0] = te[:, 0]
+        cmd[armed, 1:] = ctrl[:, layout["cmd_slice"]]
+    return w, thr, cmd
 
 
 def t_ns(t: np.ndarray) -> np.ndarray:
@@ -37,11 +57,10 @@ class WindowWriter:
     """The row channels of the closed loop on ``logger`` and ``write(window)`` (module doc).
 
     ``estimate_rows``: estimates come as rows (``Ekf.estimate_row``), else as JSON objects; ``idle_cmd_us`` the
-    command before arming; ``cmd_slice``/``motor_slice`` where the chain row holds commands and thrusts."""
+    command before arming; ``chain_layout``: ``ControlChain.row_layout()``."""
 
-    def __init__(self, logger: Any, *, n_rotors: int, estimate_rows: bool, idle_cmd_us: Any, cmd_slice: slice,
-                 motor_slice: slice, estimate_fields: list[str] | None = None,
-                 truth_index: list[int] | None = None) -> None:
+    def __init__(self, logger: Any, *, n_rotors: int, estimate_rows: bool, idle_cmd_us: Any, chain_layout: dict,
+                 estimate_fields: list[str] | None = None, truth_index: list[int] | None = None) -> None:
         n = n_rotors
         rw = logger.row_writer
         self.logger = logger
@@ -60,8 +79,7 @@ class WindowWriter:
         self._rw_sens = {tp: rw(tp, sample_row_schema(tp, n)) for tp in SENSOR_ROW_TOPICS}
         self._tidx = np.asarray(truth_index, dtype=np.intp) if truth_index is not None else truth_row_index(n)
         self._idle = np.asarray(idle_cmd_us, dtype=float)
-        self._cmd_slice = cmd_slice
-        self._motor_slice = motor_slice
+        self._layout = chain_layout
 
     def write(self, w: dict[str, Any]) -> None:
         """Write window ``w``: ``imu`` (k, 15), ``sens`` [(topic, rows)], ``samples`` [(topic, sample, log time)],
@@ -111,15 +129,10 @@ class WindowWriter:
         if nt:
             self._rw_sp.extend(t_tick, w["sp"], s_sp)
             t_est = w["t_est"]  # the estimate's time stamps the controller outputs
-            cmd = np.empty((nt, self.n + 1))
-            cmd[:, 0] = np.where(armed, t_est, t_tick)  # idle commands are stamped with the tick time
-            cmd[:, 1:] = self._idle
             ctrl = w["ctrl"]
+            wr, thr, cmd = control_rows(ctrl, t_est[armed], armed, t_tick, self._idle, self._layout)  # idle: tick time
             if len(ctrl):
                 ta = t_tick[armed]
-                te = t_est[armed][:, None]
-                self._rw_w.extend(ta, np.hstack([te, ctrl[:, 0:4]]), s_w)  # ROW_THRUST, ROW_TORQUE
-                sat = ctrl[:, _ROW_SATURATED:_ROW_SATURATED + 1]
-                self._rw_thr.extend(ta, np.hstack([te, ctrl[:, self._motor_slice], sat]), s_thr)
-                cmd[armed, 1:] = ctrl[:, self._cmd_slice]
+                self._rw_w.extend(ta, wr, s_w)
+                self._rw_thr.extend(ta, thr, s_thr)
             self._rw_cmd.extend(t_tick, cmd, s_cmd)

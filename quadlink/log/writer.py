@@ -815,14 +815,10 @@ class McapLogger:
         self.log_sample("/log", {"timestamp": _stamp(time_s), "level": int(level), "message": str(message),
                                  "name": name, "file": file, "line": int(line)}, time_s)
 
-    def log_truth_tf(self, time_s: float, pos_ned_m: np.ndarray, quat_wxyz: np.ndarray) -> None:
-        """The ``/tf`` a logged ``/truth/state`` publishes (if ``tf``, at most ``tf_hz``), for truth logged as a
-        row channel: call it right after the truth row, as ``log_sample`` does for a TruthState."""
-        if self.tf_due(time_s):
-            self.log_tf(time_s, pos_ned_m, quat_wxyz)
-
     def tf_select(self, time_s: list[float]) -> list[bool]:
-        """``tf_due`` of each of the truth times ``time_s`` in turn (one call for a batch)."""
+        """For truth rows at times ``time_s`` [s] (in order), whether each publishes ``/tf`` (``tf`` on, at most
+        ``tf_hz``, the rate limit ``log_sample`` applies to a TruthState); a True takes the slot: the caller logs
+        those ``/tf`` (``log_tf_many``)."""
         if not self.tf:
             return [False] * len(time_s)
         nxt, dt = self._tf_next_ns, self._tf_min_dt_ns - 1000
@@ -835,17 +831,6 @@ class McapLogger:
             out.append(due)
         self._tf_next_ns = nxt
         return out
-
-    def tf_due(self, time_s: float) -> bool:
-        """Whether a truth sample at ``time_s`` publishes ``/tf`` (``tf`` on, at most ``tf_hz``); True takes
-        the slot: the caller logs that ``/tf`` (``log_tf``)."""
-        if not self.tf:
-            return False
-        t_ns = int(time_s * 1e9 + 0.5) if time_s > 0 else 0  # as log_sample
-        if t_ns < self._tf_next_ns:
-            return False
-        self._tf_next_ns = t_ns + self._tf_min_dt_ns - 1000  # 1 µs slack for float rounding, as log_sample
-        return True
 
     def log_tf(self, time_s: float, pos_ned_m: np.ndarray, quat_wxyz: np.ndarray, child: str = "base_link",
                seq: int | None = None) -> None:

@@ -134,13 +134,13 @@ class ClosedLoop:
         # hot loop: bound methods in locals, the plant clock read once per event
         advance_to, poll, predict, process = plant.advance_to, sensors.poll, est.predict, est.process
         predict_batch, chain = est.predict_batch, self.chain
-        cmd_slice, motor_slice = chain.cmd_slice, chain.motor_slice
+        cmd_slice = chain.cmd_slice
         by_row = hasattr(est, "estimate_row")
         estimate_row = est.estimate_row if by_row else None
         tl = None  # a logger with row channels: deferred batches (quadlink.sim.tick_log); else one call a message
         if logger is not None and hasattr(logger, "window_writer"):
             tl = TickLog(logger, rec, self.airframe.n_rotors, estimate_rows=by_row, truth_every=truth_every,
-                         idle_cmd_us=self.idle_cmd_us, cmd_slice=cmd_slice, motor_slice=motor_slice,
+                         idle_cmd_us=self.idle_cmd_us, chain_layout=chain.row_layout(),
                          flush_ticks=flush_ticks_for(self.control_hz, realtime))
         next_flush = tl.flush_ticks if tl is not None else -1
         # StateEstimate objects only for what takes them: the position loop, a logger without row channels

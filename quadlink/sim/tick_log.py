@@ -44,7 +44,7 @@ class TickLog:
     """
 
     def __init__(self, logger: Any, rec: Any, n_rotors: int, *, estimate_rows: bool, truth_every: int,
-                 idle_cmd_us: np.ndarray, cmd_slice: slice, motor_slice: slice, flush_ticks: int,
+                 idle_cmd_us: np.ndarray, chain_layout: dict[str, Any], flush_ticks: int,
                  imu_capacity: int | None = None) -> None:
         self.logger = logger
         self.rec = rec
@@ -52,8 +52,8 @@ class TickLog:
 
         self._write = logger.window_writer({
             "n_rotors": int(n_rotors), "estimate_rows": bool(estimate_rows),
-            "idle_cmd_us": np.asarray(idle_cmd_us, dtype=float).tolist(), "cmd_slice": cmd_slice,
-            "motor_slice": motor_slice, "estimate_fields": list(ROW_NAMES),
+            "idle_cmd_us": np.asarray(idle_cmd_us, dtype=float).tolist(), "chain_layout": chain_layout,
+            "estimate_fields": list(ROW_NAMES),
             "truth_index": truth_row_index(n_rotors).tolist()})
         self._estimate_rows = bool(estimate_rows)
         self.truth_every = max(1, int(truth_every))
@@ -67,7 +67,6 @@ class TickLog:
         self._samples: list[tuple[str, Any, float]] = []  # other samples (JSON): (topic, sample, log time)
         self._est_objs: list[Any] = []  # estimates of an estimator without rows, one per tick
         self._flushing = False
-        self.flushes = 0
         logger.add_close_hook(self.flush)
 
     # ------------------------------------------------------------- noted by the loop
@@ -111,7 +110,6 @@ class TickLog:
             w = self._take()
             if w is not None:
                 self._write(w)
-                self.flushes += 1
         finally:
             self._flushing = False
 

@@ -332,3 +332,17 @@ def test_step_values_is_step_on_the_same_estimate(name):
         assert bits_equal(ra, rb)
         assert bits_equal(a.controller._ws, b.controller._ws) and a.controller.bad_inputs == b.controller.bad_inputs
         assert a.mixer.saturation_count == b.mixer.saturation_count
+
+
+def test_row_layout_reads_what_samples_build():
+    """``row_layout`` (what the log writer and the bulk replay read rows with) picks the values ``samples``
+    gives the Wrench, MotorThrusts and EscCommand."""
+    chain = make_control_chain("lqr", AF_HEXA)
+    est = StateEstimate(0.3, np.array([0.05, -0.02, 0.1]), np.array([0.1, 0.0, -0.2]), -1.0, 0.1)
+    row = chain.step(est, Setpoint(0.3, -1.2, 0.1, 0.0, 0.2))
+    w, thr, cmd = chain.samples(row, 0.3)
+    lay = chain.row_layout()
+    assert row[lay["wrench_slice"]].tolist() == [w.thrust_n, *w.torque_frd_nm.tolist()]
+    assert row[lay["motor_slice"]].tolist() == thr.thrust_n.tolist()
+    assert bool(row[lay["saturated_col"]]) is bool(thr.saturated)
+    assert row[lay["cmd_slice"]].tolist() == cmd.cmd_us.tolist()
