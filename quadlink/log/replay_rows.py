@@ -28,36 +28,14 @@ from typing import Any
 import numpy as np
 
 from quadlink.log.reader import LogContents, LogError, load_rows_many
-from quadlink.log.sample_rows import RANGE_ROW_TYPE, sample_row_schema
+from quadlink.log.sample_rows import RANGE_ROW_TYPE, sample_row_schema, sensor_samples
 from quadlink.log.window import control_rows
-from quadlink.samples import BaroSample, GpsSample, MagSample, RangeSample, Setpoint
-from sitl.sensors.rangefinder import RANGE_STATUS
+from quadlink.samples import Setpoint
 
 INPUTS = ("/sensors/imu", "/sensors/baro", "/sensors/mag", "/sensors/gps", "/sensors/range")
 TICKS = ("/estimate/state", "/control/setpoint")
 OUTPUTS = ("/estimate/state", "/control/wrench", "/motors/thrust", "/motors/command")
 _K_IMU, _K_BARO, _K_MAG, _K_GPS, _K_RANGE, _K_EST, _K_SP = range(7)
-
-
-def _samples(topic: str, c: dict[str, np.ndarray]) -> list[Any]:
-    """The sample dataclasses of a sensor row table (what the run's sensor models produced)."""
-    t = c["time_s"].tolist()
-    if topic == "/sensors/baro":
-        return [BaroSample(*v) for v in zip(t, c["pressure_hpa"].tolist(), c["temperature_c"].tolist(),
-                                            c["pressure_altitude_m"].tolist(), c["truth_pressure_hpa"].tolist(),
-                                            strict=True)]
-    if topic == "/sensors/mag":
-        return [MagSample(ti, m, tm) for ti, m, tm in zip(t, c["mag_frd_gauss"], c["truth_mag_frd_gauss"], strict=True)]
-    if topic == "/sensors/gps":
-        cols = zip(t, c["lat_deg"].tolist(), c["lon_deg"].tolist(), c["alt_m"].tolist(), c["vel_ned_m_s"],
-                   c["fix_type"].tolist(), c["eph_m"].tolist(), c["epv_m"].tolist(), c["satellites"].tolist(),
-                   c["truth_pos_ned_m"], c["truth_vel_ned_m_s"], strict=True)
-        return [GpsSample(ti, la, lo, al, v, int(fx), eh, ev, int(sa), tp, tv)
-                for ti, la, lo, al, v, fx, eh, ev, sa, tp, tv in cols]
-    cols = zip(t, c["range_m"].tolist(), c["valid"].tolist(), c["status_code"].tolist(), c["min_range_m"].tolist(),
-               c["max_range_m"].tolist(), c["truth_range_m"].tolist(), c["truth_outlier"].tolist(), strict=True)
-    return [RangeSample(ti, r, bool(v), RANGE_STATUS[k] if k < len(RANGE_STATUS) else f"code {k}", lo, hi, tr, bool(o))
-            for ti, r, v, k, lo, hi, tr, o in cols]
 
 
 def replay_rows(path: str | Path, *, check: bool, tolerance: float, overrides: dict | None, report_cls: Any,
@@ -122,7 +100,7 @@ def replay_rows(path: str | Path, *, check: bool, tolerance: float, overrides: d
 
     imu = tabs["/sensors/imu"].columns
     imu_rows = np.column_stack([imu["time_s"], imu["gyro_frd_rad_s"], imu["accel_frd_m_s2"]])  # [t, g, a]
-    objs = {k: _samples(tp, tabs[tp].columns) for tp, k in kinds.items() if tp in sensors and k != _K_IMU}
+    objs = {k: sensor_samples(tp, tabs[tp].columns) for tp, k in kinds.items() if tp in sensors and k != _K_IMU}
     sp = tabs["/control/setpoint"]
     spc = sp.columns
     new_sp = fast_constructor(Setpoint)

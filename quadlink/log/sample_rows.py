@@ -87,12 +87,40 @@ def sensor_rows(topic: str, samples: list[Any]) -> np.ndarray:
     return np.array(vals, dtype=float).reshape(len(samples), -1)
 
 
+def range_status_name(code: int) -> str:
+    """A range row's ``status_code`` as its ``RangeSample.status`` ("code N" for one this version does not know)."""
+    names = _range_status()
+    return names[code] if 0 <= code < len(names) else f"code {code}"
+
+
+def sensor_samples(topic: str, c: dict[str, np.ndarray]) -> list[Any]:
+    """``sensor_rows``' inverse: the sample dataclasses of a decoded sensor row table (``RowSchema.decode``
+    columns), what the run's sensor models produced (a NaN truth array stays NaN)."""
+    from quadlink.samples import BaroSample, GpsSample, MagSample, RangeSample
+
+    t = c["time_s"].tolist()
+    if topic == "/sensors/baro":
+        return [BaroSample(*v) for v in zip(t, c["pressure_hpa"].tolist(), c["temperature_c"].tolist(),
+                                            c["pressure_altitude_m"].tolist(), c["truth_pressure_hpa"].tolist(),
+                                            strict=True)]
+    if topic == "/sensors/mag":
+        return [MagSample(ti, m, tm) for ti, m, tm in zip(t, c["mag_frd_gauss"], c["truth_mag_frd_gauss"], strict=True)]
+    if topic == "/sensors/gps":
+        cols = zip(t, c["lat_deg"].tolist(), c["lon_deg"].tolist(), c["alt_m"].tolist(), c["vel_ned_m_s"],
+                   c["fix_type"].tolist(), c["eph_m"].tolist(), c["epv_m"].tolist(), c["satellites"].tolist(),
+                   c["truth_pos_ned_m"], c["truth_vel_ned_m_s"], strict=True)
+        return [GpsSample(ti, la, lo, al, v, int(fx), eh, ev, int(sa), tp, tv)
+                for ti, la, lo, al, v, fx, eh, ev, sa, tp, tv in cols]
+    cols = zip(t, c["range_m"].tolist(), c["valid"].tolist(), c["status_code"].tolist(), c["min_range_m"].tolist(),
+               c["max_range_m"].tolist(), c["truth_range_m"].tolist(), c["truth_outlier"].tolist(), strict=True)
+    return [RangeSample(ti, r, bool(v), range_status_name(k), lo, hi, tr, bool(o))
+            for ti, r, v, k, lo, hi, tr, o in cols]
+
+
 def range_dict_from_row(d: dict) -> dict:
     """A decoded range row as the JSON ``RangeSample`` message (``status_code`` back to ``status``)."""
     code = d.pop("status_code")
-    names = _range_status()
-    out = {"time_s": d["time_s"], "range_m": d["range_m"], "valid": d["valid"],
-           "status": names[code] if code < len(names) else f"code {code}"}
+    out = {"time_s": d["time_s"], "range_m": d["range_m"], "valid": d["valid"], "status": range_status_name(code)}
     out.update(d)
     return out
 ROW_TOPICS = (*_LAYOUTS, "/estimate/state")

@@ -50,3 +50,32 @@ def test_sim_log_rows_decode_replay_and_match_the_loop(tmp_path: Path) -> None:
             assert last_imu == m["time_s"]  # the estimate of a tick follows the IMU sample at that time
     rep = replay_log(path)
     assert rep.ok and rep.topics["/estimate/state"].compared == len(est)
+
+
+def test_sensor_rows_round_trip_through_cdr() -> None:
+    """sensor_rows -> CDR -> decode -> sensor_samples gives the samples back (a None truth array as NaNs)."""
+    from quadlink.log.sample_rows import sample_row_schema, sensor_rows, sensor_samples
+    from quadlink.samples import BaroSample, GpsSample, MagSample, RangeSample
+
+    cases = {
+        "/sensors/baro": [BaroSample(0.02, 955.1, 12.5, 487.7, 955.0), BaroSample(0.04, math.nan, 12.5, math.nan)],
+        "/sensors/mag": [MagSample(0.02, np.array([0.2, 0.01, 0.43]), np.array([0.21, 0.0, 0.42])),
+                         MagSample(0.04, np.array([0.2, 0.02, 0.44]), None)],
+        "/sensors/gps": [GpsSample(0.1, 47.39, 8.54, 484.8, np.array([0.1, -0.2, 0.0]), 3, 1.2, 2.0, 12,
+                                   np.array([1.0, 2.0, -3.0]), np.array([0.1, -0.2, 0.0]))],
+        "/sensors/range": [RangeSample(0.04, 1.02, True), RangeSample(0.08, math.nan, False, "dropout", 0.05, 8.0, 1.0),
+                           RangeSample(0.12, 7.5, True, "ok", 0.05, 8.0, 1.0, True)],
+    }
+    for topic, samples in cases.items():
+        schema = sample_row_schema(topic, 4)
+        back = sensor_samples(topic, schema.decode(schema.encode(sensor_rows(topic, samples))))
+        assert len(back) == len(samples)
+        for a, b in zip(samples, back, strict=True):
+            assert type(a) is type(b)
+            for f in a.__dataclass_fields__:
+                x, y = getattr(a, f), getattr(b, f)
+                if x is None:
+                    assert np.all(np.isnan(y)), (topic, f)
+                else:
+                    assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True) if not isinstance(x, str) \
+                        else x == y, (topic, f, x, y)
