@@ -99,16 +99,22 @@ MAG_SIZE = MAG_NOISE + 3 * BLOCK_ROWS
 
 
 @njit(cache=True)
+def _unit_quat(quat: np.ndarray) -> tuple[float, float, float, float]:
+    """``quat`` (w, x, y, z) scaled to unit norm; a zero or NaN quaternion gives NaNs, not a crash."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    n2 = w * w + x * x + y * y + z * z
+    k = 1.0 / math.sqrt(n2) if n2 > 0 else math.nan
+    return w * k, x * k, y * k, z * k
+
+
+@njit(cache=True)
 def mag_measure(quat: np.ndarray, pk: np.ndarray, cur: np.ndarray, out: np.ndarray) -> int:
     """One magnetometer sample (model in ``sitl.sensors.magnetometer``) into ``out`` (6,): measured, then truth
     Rᵀ·B_ned. Returns -1 (nothing changed) when the noise block is used up, else 0."""
     i_n = cur[0]
     if i_n >= BLOCK_ROWS:
         return -1
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    n2 = w * w + x * x + y * y + z * z
-    k = 1.0 / math.sqrt(n2) if n2 > 0 else math.nan  # a zero or NaN quaternion gives NaN, not a crash
-    w, x, y, z = w * k, x * k, y * k, z * k
+    w, x, y, z = _unit_quat(quat)
     bn, be, bd = pk[MAG_FIELD], pk[MAG_FIELD + 1], pk[MAG_FIELD + 2]
     # columns of R_b^i (rows of Rᵀ), as in sitl.rotations.quat_to_dcm
     out[3] = (1 - 2 * (y * y + z * z)) * bn + 2 * (x * y + w * z) * be + 2 * (x * z - w * y) * bd
@@ -205,10 +211,7 @@ def range_measure(pd: float, quat: np.ndarray, pk: np.ndarray, cur: np.ndarray, 
         return -1
     if i_e >= BLOCK_ROWS:
         return -2
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    n2 = w * w + x * x + y * y + z * z
-    k = 1.0 / math.sqrt(n2) if n2 > 0 else math.nan  # a zero or NaN quaternion gives NaN, not a crash
-    w, x, y, z = w * k, x * k, y * k, z * k
+    w, x, y, z = _unit_quat(quat)
     r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
     h = -(pd + r20 * pk[RNG_OFF] + r21 * pk[RNG_OFF + 1] + r22 * pk[RNG_OFF + 2])
     truth_r = h / r22 if (h > 0 and r22 > 0) else math.nan
