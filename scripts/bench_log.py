@@ -5,16 +5,18 @@
 1. write rate [msg/s] of ``McapLogger.log_sample`` on the closed loop's message mix (IMU, estimate,
    setpoint, wrench, thrust, command, truth+tf, baro/mag/range), against mcap-python's ``Writer`` fed
    the same pre-encoded JSON (encoding excluded there, so it is a lower bound of its cost);
-2. logging overhead on the closed loop (``quadlink.sim.runner.ClosedLoop``, hover, LQR + EKF): wall and
-   CPU time with the in-process logger (the ``quadlink sim`` default: row channels written in batches,
-   ``quadlink.sim.tick_log``; chunks compressed and written by its writer thread) and with the writer process
-   (``quadlink.log.procwriter``, opt-in with QUADLINK_LOG_PROCESS=1, JSON topics; its CPU is reported
-   separately) vs without (best of ``--repeats``); threads and processes help only when a core is free
-   (loadavg printed);
+2. logging overhead on the closed loop (``quadlink.sim.runner.ClosedLoop``, hover, LQR + EKF) in this process:
+   wall and CPU time of loop + close with the writer process (``quadlink.log.procwriter``, the ``quadlink sim``
+   default on 2+ cores; its CPU is reported separately) and with the in-process logger (chunks compressed and
+   written by its writer thread) vs without (best of ``--repeats``). Here the writer's interpreter start (~0.2 s
+   CPU) overlaps the timed loop; in ``quadlink sim`` it overlaps building the loop (section 4). Threads and
+   processes help only when a core is free (loadavg printed);
 3. replay speed [x real time] of a ``--replay-seconds`` closed-loop log with ``--check`` (estimator +
    controller re-run), bulk (the default for a sim row log) and per message: the loop's speed
    (``ReplayReport.speed_x``) and end to end (read + run + compare, wall and CPU);
-4. row write rate: per-row cost [µs] of ``RowWriter.append`` and ``RowWriter.extend`` (blocks of 2 and
+4. the issue's measure (``--cli-runs``): ``quadlink sim --scenario hover`` with and without ``--log`` as a user runs
+   it, alternating fresh processes; overhead of the median ``realtime_factor`` and of the whole command's wall time;
+5. row write rate: per-row cost [µs] of ``RowWriter.append`` and ``RowWriter.extend`` (blocks of 2 and
    100 rows) for a 13-float IMU-like and a 45-float estimator-like row (``--rows`` rows, encode + write +
    close included), against ``log_sample`` of the JSON ``ImuSample`` / ``StateEstimate``; best of
    ``--row-repeats`` and the median ("typical"). ``--only-rows`` runs just this section.
@@ -150,6 +152,38 @@ def bench_closed_loop(sim_s: float, repeats: int, tmp: Path) -> dict:
     return out
 
 
+def bench_cli(runs: int, duration_s: float, tmp: Path) -> dict:
+    """The issue's own measure: ``quadlink sim --scenario hover --duration D --json`` with ``--no-log`` and with
+    ``--log``, ``runs`` times each, alternating (fresh processes, as a user runs it). Overhead from the median
+    ``realtime_factor`` (the loop, ``tl.close()`` included; the writer process starts while the loop is built)
+    and from the median wall time of the whole command (imports, the writer's start and the file's close too)."""
+    import statistics
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1",
+               PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    rtf: dict[str, list[float]] = {"no_log": [], "log": []}
+    wall: dict[str, list[float]] = {"no_log": [], "log": []}
+    for _ in range(runs):
+        for mode, extra in (("no_log", ["--no-log"]), ("log", ["--log", str(tmp / "cli.mcap")])):
+            t0 = time.perf_counter()
+            r = subprocess.run([sys.executable, "-m", "quadlink.cli.main", "sim", "--scenario", "hover", "--duration",
+                                str(duration_s), "--json", *extra], capture_output=True, text=True, env=env, cwd=repo)
+            wall[mode].append(time.perf_counter() - t0)
+            if r.returncode != 0:
+                return {"error": r.stderr[-500:]}
+            rtf[mode].append(float(json.loads(r.stdout.strip().splitlines()[-1])["realtime_factor"]))
+    med = {m: statistics.median(v) for m, v in rtf.items()}
+    wmed = {m: statistics.median(v) for m, v in wall.items()}
+    return {"runs": runs, "duration_s": duration_s, "rtf_no_log": rtf["no_log"], "rtf_log": rtf["log"],
+            "rtf_no_log_median": med["no_log"], "rtf_log_median": med["log"],
+            "overhead_pct_median": 100.0 * (med["no_log"] / med["log"] - 1.0),
+            "overhead_pct_per_pair": [100.0 * (a / b - 1.0) for a, b in zip(rtf["no_log"], rtf["log"], strict=True)],
+            "command_wall_s_median": wmed, "command_overhead_pct": 100.0 * (wmed["log"] / wmed["no_log"] - 1.0),
+            "loadavg_1min": os.getloadavg()[0]}
+
+
 def bench_replay(sim_s: float, tmp: Path, repeats: int = 3) -> dict:
     """Log a ``sim_s`` closed-loop run (in-process logger), replay it with ``--check``: the bulk row replay
     (``quadlink.log.replay_rows``, what ``quadlink replay`` takes for such a log; best of ``repeats``) and the
@@ -268,6 +302,9 @@ def main() -> int:
     ap.add_argument("--rows", type=int, default=200_000, help="rows per run of the row write-rate test")
     ap.add_argument("--row-repeats", type=int, default=5)
     ap.add_argument("--only-rows", action="store_true", help="run only the row write-rate section")
+    ap.add_argument("--cli-runs", type=int, default=5,
+                    help="alternating `quadlink sim` runs with and without --log (0: skip)")
+    ap.add_argument("--cli-seconds", type=float, default=60.0, help="simulated seconds of each `quadlink sim` run")
     a = ap.parse_args()
     if a.only_rows:
         with tempfile.TemporaryDirectory(prefix="bench_log_") as d:
@@ -282,6 +319,8 @@ def main() -> int:
         res["closed_loop"] = bench_closed_loop(a.sim_seconds, a.repeats, tmp)
         if "messages" in res["closed_loop"]:
             res["replay"] = bench_replay(a.replay_seconds, tmp)
+        if a.cli_runs > 0:
+            res["cli"] = bench_cli(a.cli_runs, a.cli_seconds, tmp)
     w, c, r = res["write"], res["closed_loop"], res.get("replay", {})
     print(f"{'metric':46s} value")
     print(f"{'McapLogger.log_sample [msg/s]':46s} {w['quadlink_msg_s']:,.0f}")
@@ -302,6 +341,15 @@ def main() -> int:
         print(f"{'replay --check ' + mode + ': loop / end to end [x]':46s} {x['replay_speed_x']:.1f} / "
               f"{x['end_to_end_speed_x']:.1f} (ok={x['replay_ok']}, {x['replay_log_s']:.0f} s log; end to end = "
               f"read + run + check, wall)")
+    x = res.get("cli")
+    if x and "error" not in x:
+        label = f"quadlink sim {x['duration_s']:.0f} s: rtf no log / log (median of {x['runs']})"
+        print(f"{label:46s} {x['rtf_no_log_median']:.1f} / {x['rtf_log_median']:.1f}")
+        print(f"{'  logging overhead, loop / whole command [%]':46s} {x['overhead_pct_median']:.1f} / "
+              f"{x['command_overhead_pct']:.1f} (per pair: "
+              f"{', '.join(f'{v:.1f}' for v in x['overhead_pct_per_pair'])}; loadavg {x['loadavg_1min']:.1f})")
+    elif x:
+        print(f"quadlink sim: {x['error']}")
     print_rows(res["rows"])
     print(json.dumps(res))
     return 0

@@ -47,8 +47,8 @@ IMU_ROW_WIDTH = 15  # the ImuSample fields in order (``imu_samples``)
 
 @njit(cache=True)
 def _advance_imu(buf, lay, rng, row, nstep, dt_s, physics_hz, k_next, rate_hz, t_lim, t_ctrl, pk, cur, temp_c,
-                 rows):
-    """Compiled loop of ``advance_imu``. Returns (status, n_rows, nstep, k_next, events):
+                 rows, r0):
+    """Compiled loop of ``advance_imu``, writing ``rows[r0:]``. Returns (status, n_rows, nstep, k_next, events):
 
     status 0 stopped before a non-IMU event, 1 stopped after the IMU sample at the control tick, 2 rows
     full, 3 plant events to drain (after the row that caused them; nothing else stops there), 4 stopped
@@ -63,7 +63,8 @@ def _advance_imu(buf, lay, rng, row, nstep, dt_s, physics_hz, k_next, rate_hz, t
     t = nstep * dt_s
     n_rows = 0
     out = np.empty(12)
-    while n_rows < rows.shape[0]:
+    cap = rows.shape[0] - r0
+    while n_rows < cap:
         t_imu = k_next / rate_hz
         if t_imu > t_lim + 1e-6:  # another sensor (or the caller's event) comes first
             return 0, n_rows, nstep, k_next, False
@@ -90,7 +91,7 @@ def _advance_imu(buf, lay, rng, row, nstep, dt_s, physics_hz, k_next, rate_hz, t
             return 0, n_rows, nstep, k_next, False
         k_next = math.floor(g) + 1
         code = SK.imu_measure(row[0, PK.R_X:PK.R_Q], row[0, PK.R_SF:PK.R_SF + 3], pk, cur, out)
-        r = rows[n_rows]
+        r = rows[r0 + n_rows]
         r[IMU_ROW_T] = t
         for i in range(3):
             r[IMU_ROW_GYRO + i] = out[i]
@@ -129,10 +130,11 @@ class ImuSegments:
         self.imu, self.idx = found
         self._others = [i for i in range(len(suite._nt)) if i != self.idx]
 
-    def advance(self, t_stop_s: float, t_ctrl_s: float, rows: np.ndarray) -> tuple[int, bool]:
-        """Step the plant through its IMU-only events before ``t_stop_s``, the samples into ``rows``.
+    def advance(self, t_stop_s: float, t_ctrl_s: float, rows: np.ndarray, start: int = 0) -> tuple[int, bool]:
+        """Step the plant through its IMU-only events before ``t_stop_s``, the samples into ``rows[start:]``.
 
-        ``rows`` (N, IMU_ROW_WIDTH) float64 receives up to N samples in the ``IMU_ROW_*`` layout.
+        ``rows`` (N, IMU_ROW_WIDTH) float64 receives up to N - ``start`` samples in the ``IMU_ROW_*`` layout, from
+        row ``start`` on (a log's buffer is filled in place, no view per call).
         ``t_stop_s``: the earliest event of the caller that is not in the suite (e.g. a motion-capture
         sample); ``t_ctrl_s``: the caller's next control tick — an IMU sample at that time is taken, then
         it stops. Other sensors of the suite due before an IMU time stop it too. Plant and suite are left
@@ -149,13 +151,12 @@ class ImuSegments:
                 t_lim = v
         plant._ensure_row()  # the kernel measures on the current row when the first sample needs no step
         total = 0
-        cap = rows.shape[0]
+        cap = rows.shape[0] - start
         status = 0
         while total < cap:
             status, n, nstep, k_next, events = _advance_imu(
                 plant._buf, plant._lay, plant._rng, plant._row2, plant._nstep, plant.dt_s, plant.physics_hz,
-                imu._k_next, imu._rate, t_lim, t_ctrl_s, imu._pk, imu._cur, imu._temperature_c,
-                rows[total:] if total else rows)
+                imu._k_next, imu._rate, t_lim, t_ctrl_s, imu._pk, imu._cur, imu._temperature_c, rows, start + total)
             if nstep != plant._nstep:
                 plant._nstep = nstep
                 plant._t = nstep * plant.dt_s
@@ -163,7 +164,7 @@ class ImuSegments:
                 plant._row_gnd = bool(plant._st[PK.ST_MODE] != 0.0)
             if n:
                 imu._k_next = k_next
-                imu._t_last = float(rows[total + n - 1, IMU_ROW_T])
+                imu._t_last = rows.item(start + total + n - 1, IMU_ROW_T)
                 nt[self.idx] = k_next / imu._rate
                 suite._next = min(nt)
                 total += n

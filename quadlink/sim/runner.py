@@ -30,7 +30,7 @@ from quadlink.estimation.estimate_row import ROW_EULER, ROW_HEALTHY, ROW_NIS, RO
 from quadlink.guidance.position_loop import PositionLoop
 from quadlink.samples import ImuSample, Setpoint, StateEstimate
 from quadlink.sim.scenarios import Scenario
-from quadlink.sim.tick_log import TickLog, flush_ticks_for
+from quadlink.sim.tick_log import SEGMENT_ROWS, TickLog, flush_ticks_for
 from sitl import _kernels as PK
 from sitl.airframe import Airframe
 from sitl.environment import Gust, Wind
@@ -143,28 +143,35 @@ class ClosedLoop:
                          idle_cmd_us=self.idle_cmd_us, chain_layout=chain.row_layout(),
                          flush_ticks=flush_ticks_for(self.control_hz, realtime))
         next_flush = tl.flush_ticks if tl is not None else -1
+        # the log's IMU buffer and per-type sensor lists as locals: TickLog.segment_rows and .sample, inlined
+        imu_buf, imu_limit = (tl.imu_buf, tl.imu_limit) if tl is not None else (None, -1)
+        sens_of = tl.sensor_lists if tl is not None else {}
         # StateEstimate objects only for what takes them: the position loop, a logger without row channels
         want_obj = pos_loop is not None or (logger is not None and tl is None)
         # IMU-only events between ticks run as compiled segments (sitl.segment, bit-identical to the
         # per-event path below, which handles every other event); paced runs stay per event
         segs = (ImuSegments(plant, sensors) if imu_of(sensors) is not None and not realtime and self.use_segments
                 else None)
-        seg_rows = np.empty((64, IMU_ROW_WIDTH))
+        seg_rows = np.empty((SEGMENT_ROWS, IMU_ROW_WIDTH))
         t_stop = math.inf
         while tick < n_ticks:
             at_tick = False
             if segs is not None:
                 if mocap is not None:
                     t_stop = mocap.next_time_s
-                rows = seg_rows if tl is None else tl.segment_rows()
-                n_seg, at_tick = segs.advance(t_stop, next_ctrl, rows)
+                if tl is None:
+                    rows, k0 = seg_rows, 0
+                else:  # straight into the log's IMU buffer, from row k0 (TickLog.segment_rows, inlined)
+                    if tl.k > imu_limit:  # a segment could overrun the buffer
+                        tl.flush()
+                    rows, k0 = imu_buf, tl.k
+                n_seg, at_tick = segs.advance(t_stop, next_ctrl, rows, k0)
                 if n_seg:
-                    blk = rows[:n_seg]
-                    predict_batch(blk[:, :7])  # [t, gyro, accel] columns of the IMU rows
+                    predict_batch(rows[k0:k0 + n_seg, :7])  # [t, gyro, accel] columns of the IMU rows
                     if tl is not None:
-                        tl.k += n_seg  # the rows are the ImuSample fields in order, logged as they are
+                        tl.k = k0 + n_seg  # the rows are the ImuSample fields in order, logged as they are
                     elif logger is not None:
-                        for s in imu_samples(blk):
+                        for s in imu_samples(rows[:n_seg]):
                             logger.log_sample("/sensors/imu", s, s.time_s)
             if at_tick:  # the segment ended at the control tick and nothing else is due: straight to control
                 now = plant.time_s
@@ -189,7 +196,11 @@ class ClosedLoop:
                             if type(s) is ImuSample:
                                 tl.imu_sample(s)
                             else:
-                                tl.sample(_sensor_topic(s), s, s.time_s)
+                                lst = sens_of.get(type(s))
+                                if lst is not None:  # a row topic, logged at the sample's own time
+                                    lst.append(s)
+                                else:
+                                    tl.sample(_sensor_topic(s), s, s.time_s)
                         elif logger is not None:
                             logger.log_sample(_sensor_topic(s), s, s.time_s)
                 if mocap is not None and mocap.next_time_s <= now + 1e-9:

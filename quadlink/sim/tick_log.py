@@ -22,16 +22,22 @@ are identical (``tests/quadlink/sim/test_sim_tick_log.py`` compares both).
 
 from __future__ import annotations
 
+import itertools
 import math
+import operator
 from typing import Any
 
 import numpy as np
 
 from quadlink.log.sample_rows import SENSOR_ROW_TOPICS, sensor_rows, truth_row_index
-from quadlink.samples import ImuSample
+from quadlink.samples import BaroSample, GpsSample, ImuSample, MagSample, RangeSample
 from sitl.segment import IMU_ROW_WIDTH, imu_row
 
 SEGMENT_ROWS = 64  # rows one IMU segment may write
+_ROW_CLASSES = {BaroSample: "/sensors/baro", MagSample: "/sensors/mag", GpsSample: "/sensors/gps",
+                RangeSample: "/sensors/range"}
+_SP_SCALARS = operator.attrgetter("time_s", "pd_m", "roll_rad", "pitch_rad", "yaw_rad")
+_SP_POS, _SP_VEL = operator.attrgetter("pos_ned_m"), operator.attrgetter("vel_ned_m_s")
 
 
 class TickLog:
@@ -40,7 +46,9 @@ class TickLog:
     ``rec``: the run's ``_Recorder``; ticks ``[0, len(rec.sps))`` are done. Per tick it holds the time, the
     plant's truth row, the estimate row, the setpoint, the control-chain row (None before arming) and the armed
     flag. ``estimate_rows``: the estimator has ``estimate_row`` (else its estimates are logged as JSON objects,
-    handed over with ``estimate``). The loop writes IMU rows into ``imu_buf[k:]`` and advances ``k``.
+    handed over with ``estimate``). The loop writes IMU rows into ``imu_buf[k:]`` and advances ``k`` (flushing
+    first once ``k > imu_limit``), and appends baro, mag, GPS and range samples (logged at their own time) to
+    ``sensor_lists[type(sample)]``.
     """
 
     def __init__(self, logger: Any, rec: Any, n_rotors: int, *, estimate_rows: bool, truth_every: int,
@@ -64,6 +72,7 @@ class TickLog:
         self.k = 0  # IMU rows in the buffer
         self._i0 = 0  # first tick of the window
         self._sens: dict[str, list[Any]] = {tp: [] for tp in SENSOR_ROW_TOPICS}
+        self.sensor_lists: dict[type, list[Any]] = {cls: self._sens[tp] for cls, tp in _ROW_CLASSES.items()}
         self._samples: list[tuple[str, Any, float]] = []  # other samples (JSON): (topic, sample, log time)
         self._est_objs: list[Any] = []  # estimates of an estimator without rows, one per tick
         self._flushing = False
@@ -123,13 +132,13 @@ class TickLog:
         if not nt and not k and not self._samples and not sens:
             return None
         j = np.arange((-i0) % self.truth_every, nt, self.truth_every)  # ticks with i % truth_every == 0
-        ctrl = [r for r in rec.ctrl[i0:i1] if r is not None]
+        ctrl = [r for r in rec.ctrl[i0:i1] if r is not None]  # rows of one length: concatenated, then shaped
         # views: the writer is done with them before the loop goes on (it writes or pickles them at once)
         w = {"imu": self.imu_buf[:k], "sens": sens, "samples": self._samples, "est_objs": self._est_objs,
              "t": rec.time_s[i0:i1], "armed": rec.armed[i0:i1], "t_est": rec.est_rows[i0:i1, 0],
              "est_rows": rec.est_rows[i0:i1] if self._estimate_rows else None,
              "truth_j": j, "truth": rec.truth[i0:i1][j], "sp": self._setpoint_rows(i0, i1),
-             "ctrl": np.array(ctrl) if ctrl else np.zeros((0, 1))}
+             "ctrl": np.concatenate(ctrl).reshape(len(ctrl), -1) if ctrl else np.zeros((0, 1))}
         self._i0 = i1
         self.k = 0
         for ss in self._sens.values():
@@ -142,12 +151,17 @@ class TickLog:
         """``/control/setpoint`` rows of ticks ``i0..i1`` from the recorder's setpoints (what the controller got):
         time, p_d, roll, pitch, yaw, position and velocity references (a shared array broadcast)."""
         sps = self.rec.sps[i0:i1]
-        out = np.empty((len(sps), 11))
-        out[:, 0:5] = [(s.time_s, s.pd_m, s.roll_rad, s.pitch_rad, s.yaw_rad) for s in sps]
-        for col, name in ((5, "pos_ned_m"), (8, "vel_ned_m_s")):
-            vals = [getattr(s, name) for s in sps]
-            if len(set(map(id, vals))) == 1:  # one shared array (a scenario without position reference)
-                out[:, col:col + 3] = vals[0]
+        n = len(sps)
+        out = np.empty((n, 11))
+        if not n:
+            return out
+        # the five scalars flattened straight into floats (np.array of n tuples is ~2x slower)
+        out[:, 0:5] = np.fromiter(itertools.chain.from_iterable(map(_SP_SCALARS, sps)), float, 5 * n).reshape(n, 5)
+        for col, get in ((5, _SP_POS), (8, _SP_VEL)):
+            vals = list(map(get, sps))
+            v0 = vals[0]
+            if all(v is v0 for v in vals):  # one shared array (a scenario without position reference)
+                out[:, col:col + 3] = v0
             else:
                 out[:, col:col + 3] = np.array(vals, dtype=float)
         return out

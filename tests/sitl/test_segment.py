@@ -11,7 +11,7 @@ import pytest
 from sitl.airframe import load_airframe
 from sitl.plant import Plant
 from sitl.samples import ImuSample
-from sitl.segment import IMU_ROW_WIDTH, advance_imu, imu_samples
+from sitl.segment import IMU_ROW_WIDTH, ImuSegments, advance_imu, imu_samples
 from sitl.sensors import SensorSuite
 
 
@@ -105,3 +105,33 @@ def test_segment_stops_before_other_sensors_and_t_stop() -> None:
     t_stop = p.time_s + 0.0045
     n2 = advance_imu(p, s, t_stop, math.inf, rows)
     assert n2 >= 1 and rows[n2 - 1, 0] < t_stop
+
+
+def test_segments_into_one_buffer_from_an_offset() -> None:
+    """``advance(..., rows, start)`` writes rows[start:] (what the deferred log's IMU buffer takes): the same
+    samples as a fresh block each segment, rows before ``start`` untouched, and it stops when the buffer is full."""
+    (pa, sa), (pb, sb) = _pair(5)
+    seg_a, seg_b = ImuSegments(pa, sa), ImuSegments(pb, sb)
+    buf = np.full((40, IMU_ROW_WIDTH), -7.0)
+    k = 3
+    got, want = [], []
+    for tick in range(1, 60):
+        t_ctrl = tick / 250.0
+        blk = np.empty((64, IMU_ROW_WIDTH))
+        n_a, at_a = seg_a.advance(math.inf, t_ctrl, blk)
+        want.append(blk[:n_a].copy())
+        if k + n_a > len(buf):  # the buffer would be full: the segment stops there (rows full), as the log flushes
+            n_b, at_b = seg_b.advance(math.inf, t_ctrl, buf, k)
+            assert n_b == len(buf) - k
+            break
+        n_b, at_b = seg_b.advance(math.inf, t_ctrl, buf, k)
+        assert (n_b, at_b) == (n_a, at_a)
+        got.append(buf[k:k + n_b].copy())
+        k += n_b
+        for plant, suite in ((pa, sa), (pb, sb)):  # the per-event rest up to the tick, identical on both sides
+            t_sens = suite.next_time_s
+            plant.advance_to(min(t_sens, t_ctrl))
+            if t_sens <= plant.time_s + 1e-9:
+                suite.poll(plant.truth())
+    assert np.array_equal(buf[:3], np.full((3, IMU_ROW_WIDTH), -7.0))
+    assert len(got) > 5 and all(np.array_equal(g, w) for g, w in zip(got, want, strict=False))
