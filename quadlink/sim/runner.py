@@ -143,7 +143,7 @@ class ClosedLoop:
                          idle_cmd_us=self.idle_cmd_us, chain_layout=chain.row_layout(),
                          flush_ticks=flush_ticks_for(self.control_hz, realtime))
         next_flush = tl.flush_ticks if tl is not None else -1
-        # the log's IMU buffer and per-type sensor lists as locals: TickLog.segment_rows and .sample, inlined
+        # the log's IMU buffer and per-type sensor lists as locals (the loop writes them, TickLog takes them)
         imu_buf, imu_limit = (tl.imu_buf, tl.imu_limit) if tl is not None else (None, -1)
         sens_of = tl.sensor_lists if tl is not None else {}
         # StateEstimate objects only for what takes them: the position loop, a logger without row channels
@@ -161,7 +161,7 @@ class ClosedLoop:
                     t_stop = mocap.next_time_s
                 if tl is None:
                     rows, k0 = seg_rows, 0
-                else:  # straight into the log's IMU buffer, from row k0 (TickLog.segment_rows, inlined)
+                else:  # straight into the log's IMU buffer, from row k0
                     if tl.k > imu_limit:  # a segment could overrun the buffer
                         tl.flush()
                     rows, k0 = imu_buf, tl.k

@@ -79,12 +79,6 @@ class TickLog:
         logger.add_close_hook(self.flush)
 
     # ------------------------------------------------------------- noted by the loop
-    def segment_rows(self) -> np.ndarray:
-        """Where the next IMU segment writes its rows (up to ``SEGMENT_ROWS``); the caller then adds to ``k``."""
-        if self.k > self.imu_limit:
-            self.flush()
-        return self.imu_buf[self.k:self.k + SEGMENT_ROWS]
-
     def imu_sample(self, s: ImuSample) -> None:
         """An IMU sample of the per-event path."""
         if self.k >= len(self.imu_buf):
