@@ -43,7 +43,7 @@ import numpy as np
 from quadlink.log.writer import LoggerError, McapLogger, snapshot_for
 
 _LEN = struct.Struct("<Q")
-_QUEUE = 8  # messages the sender thread may be behind before the loop waits (a window: 4 simulated s, ~1 MB)
+_QUEUE = 8  # messages the sender thread may be behind before the loop waits (a window: 8 simulated s, ~2.5 MB)
 _F, _A, _P, _J = 0, 1, 2, 3  # column kinds: float scalars, float64 1-D arrays of one length, pickle, JSON
 
 try:

@@ -103,6 +103,7 @@ class ClosedLoop:
         self.position_loop = PositionLoop(rate_hz=control_hz) if scenario.has_position_target else None
         self.mocap = Mocap.from_table(scenario.mocap, seed=seed) if scenario.position_source == "mocap" else None
         self.use_segments = True  # False: every event per event (the reference path of the segment tests)
+        self.log_window_wall_s = 0.25  # a deferred log's window is written after at most this much wall time
         if self.mocap is not None and not hasattr(self.estimator, "correct_position"):
             raise ValueError(f"position_source 'mocap' needs an estimator that fuses positions (ekf), "
                              f"not {estimator!r}")
@@ -141,8 +142,10 @@ class ClosedLoop:
         if logger is not None and hasattr(logger, "window_writer"):
             tl = TickLog(logger, rec, self.airframe.n_rotors, estimate_rows=by_row, truth_every=truth_every,
                          idle_cmd_us=self.idle_cmd_us, chain_layout=chain.row_layout(),
-                         flush_ticks=flush_ticks_for(self.control_hz, realtime))
-        next_flush = tl.flush_ticks if tl is not None else -1
+                         flush_ticks=flush_ticks_for(self.control_hz, realtime),
+                         check_ticks=max(1, int(round(self.control_hz))),  # window age checked every simulated s
+                         flush_wall_s=self.log_window_wall_s)
+        next_flush = tl.check_ticks if tl is not None else -1
         # the log's IMU buffer and per-type sensor lists as locals (the loop writes them, TickLog takes them)
         imu_buf, imu_limit = (tl.imu_buf, tl.imu_limit) if tl is not None else (None, -1)
         sens_of = tl.sensor_lists if tl is not None else {}
@@ -248,8 +251,8 @@ class ClosedLoop:
                     if not by_row:
                         tl.estimate(latest)
                     if tick + 1 == next_flush:  # the window's messages from the recorder (quadlink.sim.tick_log)
-                        next_flush += tl.flush_ticks
-                        tl.flush()
+                        next_flush += tl.check_ticks
+                        tl.maybe_flush()
                 elif logger is not None:
                     if tick % truth_every == 0:
                         logger.log_sample("/truth/state", plant.truth(), t)

@@ -5,10 +5,10 @@ and range samples, and at every control tick the estimate, setpoint, wrench, mot
 (at ``truth_log_hz``) the plant truth with its ``/tf``. Everything a tick's messages hold the loop keeps
 anyway in its recorder (tick time, truth row, estimate row, setpoint, control-chain row), so logging them one
 call at a time (~1.5-3 µs each) repeats work. Here the loop adds nothing per tick: the IMU segments write
-straight into this log's buffer, other sensors' samples are kept in lists, and every ``flush_ticks`` ticks
-(``flush_ticks_for``: 4 simulated seconds), whenever the IMU buffer fills, and on the logger's ``close()``
-(which a SIGINT/SIGTERM also runs) the window is written from the recorder as one ``RowWriter.extend`` per
-topic.
+straight into this log's buffer, other sensors' samples are kept in lists, and a window is written from the
+recorder as one ``RowWriter.extend`` per topic: after ``flush_ticks`` ticks (``flush_ticks_for``: 8 simulated
+seconds) or ``flush_wall_s`` of wall time (0.25 s; the loop asks ``maybe_flush`` once per simulated second),
+whenever the IMU buffer fills, and on the logger's ``close()`` (which a SIGINT/SIGTERM also runs).
 
 Call order is kept exactly, and needs no bookkeeping: the per-call loop logs in order of the plant clock, and
 at one instant in a fixed order — the IMU sample, the other sensors in ``SENSOR_NAMES`` order (one
@@ -25,6 +25,7 @@ from __future__ import annotations
 import itertools
 import math
 import operator
+import time
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,7 @@ class TickLog:
 
     def __init__(self, logger: Any, rec: Any, n_rotors: int, *, estimate_rows: bool, truth_every: int,
                  idle_cmd_us: np.ndarray, chain_layout: dict[str, Any], flush_ticks: int,
-                 imu_capacity: int | None = None) -> None:
+                 check_ticks: int | None = None, flush_wall_s: float = 0.25, imu_capacity: int | None = None) -> None:
         self.logger = logger
         self.rec = rec
         from quadlink.estimation.estimate_row import ROW_NAMES
@@ -66,6 +67,9 @@ class TickLog:
         self._estimate_rows = bool(estimate_rows)
         self.truth_every = max(1, int(truth_every))
         self.flush_ticks = max(1, int(flush_ticks))
+        self.check_ticks = min(self.flush_ticks, max(1, int(check_ticks or self.flush_ticks)))
+        self.flush_wall_s = float(flush_wall_s)
+        self._t_flush = time.perf_counter()
         cap = 4 * self.flush_ticks + 2 * SEGMENT_ROWS if imu_capacity is None else int(imu_capacity)  # 4 a tick
         self.imu_buf = np.empty((max(cap, 2 * SEGMENT_ROWS), IMU_ROW_WIDTH))
         self.imu_limit = len(self.imu_buf) - SEGMENT_ROWS  # flush before a segment could overrun the buffer
@@ -104,6 +108,13 @@ class TickLog:
         self.flush()
         self.logger.remove_close_hook(self.flush)
 
+    def maybe_flush(self) -> None:
+        """``flush()`` once the window has ``flush_ticks`` ticks or is ``flush_wall_s`` old (the loop calls this
+        every ``check_ticks`` ticks): few windows at the loop's full speed (each costs the loop ~1.5 ms, and
+        wakes the writer process), never more than about a quarter of a second of wall time unwritten."""
+        if len(self.rec.sps) - self._i0 >= self.flush_ticks or time.perf_counter() - self._t_flush >= self.flush_wall_s:
+            self.flush()
+
     def flush(self) -> None:
         """Write every noted message: the ticks done so far and the samples after them."""
         if self._flushing:
@@ -115,6 +126,7 @@ class TickLog:
                 self._write(w)
         finally:
             self._flushing = False
+            self._t_flush = time.perf_counter()
 
     def _take(self) -> dict[str, Any] | None:
         """The window since the last flush (``quadlink.log.window.WindowWriter.write`` layout), and reset."""
@@ -162,7 +174,10 @@ class TickLog:
 
 
 def flush_ticks_for(control_hz: float, realtime: bool) -> int:
-    """Ticks per flush: 4 s of simulated time (~0.1 s of wall time at the loop's speed; a flush has a fixed
-    cost of ~0.3 ms), 0.25 s when paced to the wall clock — so a SIGKILL loses about a second: this window
-    plus the logger's ``flush_interval_s``."""
-    return max(1, int(math.ceil(control_hz * (0.25 if realtime else 4.0))))
+    """Most ticks in a window: 8 s of simulated time (~0.13 s of wall time at the loop's 60x; ``maybe_flush``
+    closes it earlier after 0.25 s of wall time on a slower machine), 0.25 s when paced to the wall clock — so a
+    SIGKILL loses about a second: this window plus the logger's ``flush_interval_s``.
+
+    Longer windows cost the loop less (scripts/bench_log.py, 2-vCPU VM, 60 s hover, loop + close, medians of
+    10: +11.3 % with 4 s windows, +9.2 % with 8 s, +9.1 % with 16 s)."""
+    return max(1, int(math.ceil(control_hz * (0.25 if realtime else 8.0))))

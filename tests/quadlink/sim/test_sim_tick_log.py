@@ -53,7 +53,7 @@ def _messages(path):
     ("sensor-faults", "lqr", 3.0, "inproc"),  # range dropouts and outliers, IMU spikes
     ("position-hold-gps", "pid", 2.5, "inproc"),  # GPS, the position loop
     ("position-hold", "lqr", 2.5, "inproc"),  # motion capture (logged at its delivery time, JSON)
-    ("sensor-faults", "pd", 9.0, "process"),  # the windows written by the writer process (three windows)
+    ("sensor-faults", "pd", 9.0, "process"),  # the windows written by the writer process (one per simulated s)
     ("position-hold", "lqr", 2.5, "process"),
 ])
 def test_deferred_rows_equal_per_call_log(tmp_path, scenario, controller, duration_s, writer):
@@ -66,7 +66,10 @@ def test_deferred_rows_equal_per_call_log(tmp_path, scenario, controller, durati
         else:
             lg = McapLogger(path, metadata={"test": mode})
         logger = lg if mode == "rows" else _JsonOnly(lg)
-        ClosedLoop(af, make_scenario(scenario), seed=2, controller=controller, logger=logger).run(duration_s)
+        loop = ClosedLoop(af, make_scenario(scenario), seed=2, controller=controller, logger=logger)
+        if writer == "process":
+            loop.log_window_wall_s = 0.0  # a window at every check (each simulated second): many windows
+        loop.run(duration_s)
         lg.close()
         logs[mode] = _messages(path)
     rows, ref = logs["rows"], logs["per_call"]
@@ -77,6 +80,38 @@ def test_deferred_rows_equal_per_call_log(tmp_path, scenario, controller, durati
     for i, ((tp_a, t_a, m_a), (tp_b, t_b, m_b)) in enumerate(zip(rows, ref, strict=True)):
         assert (tp_a, t_a) == (tp_b, t_b), f"message {i}: {tp_a} at {t_a} vs {tp_b} at {t_b}"
         assert _same(m_a, m_b), f"message {i} ({tp_a} at {t_a}): {m_a} != {m_b}"
+
+
+class _Windows:
+    """A logger that only counts the closed loop's windows (ticks per window)."""
+
+    def __init__(self) -> None:
+        self.ticks: list[int] = []
+
+    def window_writer(self, config):
+        return lambda w: self.ticks.append(len(w["t"]))
+
+    def add_close_hook(self, fn) -> None:
+        self.hook = fn
+
+    def remove_close_hook(self, fn) -> None:
+        self.hook = None
+
+    def log_event(self, ev) -> None:
+        pass
+
+
+@pytest.mark.parametrize(("wall_s", "expected"), [
+    (math.inf, [2000, 2000, 1000]),  # 20 s at 250 Hz: windows of 8 simulated seconds, the rest at the end
+    (0.0, [250] * 20),  # past the wall-time bound at every check: a window per simulated second
+])
+def test_window_closes_after_8_sim_s_or_its_wall_time(wall_s, expected):
+    af = load_airframe()
+    lg = _Windows()
+    loop = ClosedLoop(af, make_scenario("hover"), seed=1, logger=lg)
+    loop.log_window_wall_s = wall_s
+    loop.run(20.0)
+    assert lg.ticks == expected
 
 
 def test_close_mid_run_writes_pending_window(tmp_path):
