@@ -77,10 +77,10 @@ def use_process_writer() -> bool:
 
     The closed loop then only takes its windows (``quadlink.sim.tick_log``) and pickles them to the writer,
     which ranks, encodes, compresses and writes them on the other core. On the 2-vCPU VM it was measured on
-    (``scripts/bench_log.py --cli-runs``), ``quadlink sim`` ran 5-11 % slower with the log, depending on the
-    host's load, against 13-23 % writing in process. About half of that is the loop's own taking; the other
-    half is the writer running beside it (any work on the second vCPU slows this one). It helps only when a
-    core is free."""
+    (``scripts/bench_log.py --cli-runs``), ``quadlink sim`` ran 7-9 % slower with the log (medians; single
+    runs 6-13 %, depending on the host's load), against 14-23 % writing in process. About half of that is
+    the loop's own taking; the other half is the writer running beside it (any work on the second vCPU slows
+    this one). It helps only when a core is free."""
     v = os.environ.get("QUADLINK_LOG_PROCESS", "").strip()
     if v in ("0", "1"):
         return v == "1"
