@@ -145,7 +145,7 @@ class ClosedLoop:
                          flush_ticks=flush_ticks_for(self.control_hz, realtime),
                          check_ticks=max(1, int(round(self.control_hz))),  # window age checked every simulated s
                          flush_wall_s=self.log_window_wall_s)
-        next_flush = tl.check_ticks if tl is not None else -1
+        next_check = tl.check_ticks if tl is not None else -1
         # the log's IMU buffer and per-type sensor lists as locals (the loop writes them, TickLog takes them)
         imu_buf, imu_limit = (tl.imu_buf, tl.imu_limit) if tl is not None else (None, -1)
         sens_of = tl.sensor_lists if tl is not None else {}
@@ -250,8 +250,8 @@ class ClosedLoop:
                 if tl is not None:
                     if not by_row:
                         tl.estimate(latest)
-                    if tick + 1 == next_flush:  # the window's messages from the recorder (quadlink.sim.tick_log)
-                        next_flush += tl.check_ticks
+                    if tick + 1 == next_check:  # is the window due? (quadlink.sim.tick_log.TickLog.maybe_flush)
+                        next_check += tl.check_ticks
                         tl.maybe_flush()
                 elif logger is not None:
                     if tick % truth_every == 0:
